@@ -1,0 +1,242 @@
+"""PDC design: solve the LMIs, verify the result, retry on numerical trouble.
+
+``synthesize`` returns only verified designs; it raises ``InfeasibleError`` when
+the options cannot be met and ``SolverFailure`` when no solver could tell.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import cvxpy as cp
+import numpy as np
+
+from controller_fmu import lmi
+from controller_fmu.lmi import DesignOptions, LMIProblem
+from controller_fmu.tsmodel import Region, TSModel, build_ts_model
+from controller_fmu.verify import Verification, verify_design
+from plant_fmu.model import ArmParams
+
+FORMAT = "ts-pdc-design/1"
+
+
+class DesignError(Exception):
+    """A design request that cannot be answered; the message is one line for the user."""
+
+
+class InfeasibleError(DesignError):
+    pass
+
+
+class SolverFailure(DesignError):
+    pass
+
+
+@dataclass(frozen=True)
+class Design:
+    """A verified PDC design.
+
+    ``K`` has shape (r, 6), rows in the paper's rule order (N·m/rad, N·m·s/rad);
+    ``P`` (6×6) is the common Lyapunov matrix (V = xᵀPx).
+    """
+
+    ts: TSModel
+    options: DesignOptions
+    P: np.ndarray
+    K: np.ndarray
+    solver: str
+    build_time_s: float
+    solve_time_s: float
+    verification: Verification
+    notes: tuple[str, ...] = ()
+
+    @property
+    def closed_loop_radius(self) -> float:
+        """Largest |λ| (1/s) of the vertex closed loops Aⱼ + B Kⱼ."""
+        return float(max(np.abs(np.linalg.eigvals(A + self.ts.B @ K[None, :])).max()
+                         for A, K in zip(self.ts.A, self.K)))
+
+
+def _check_x0_in_region(ts: TSModel, options: DesignOptions) -> None:
+    if (options.mu is not None or options.contain_region) and not ts.region.contains(options.x0):
+        x0 = options.x0
+        raise DesignError(
+            f"the initial state is outside the operating region: |Δ| = {abs(x0[0] - x0[1]):.4g} rad "
+            f"(bound {ts.region.delta_max:.4g}), |ωm| = {abs(x0[3]):.4g} rad/s (bound {ts.region.omega_max:.4g})"
+        )
+
+
+def _solve(lp: LMIProblem, solver: str) -> tuple[str, float | None, float]:
+    """Solve in place; return (status, margin, seconds). Never raises on solver trouble."""
+    t = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            lp.problem.solve(solver=solver)
+        status = lp.problem.status
+    except cp.error.SolverError:
+        status = "solver_error"
+    margin = float(lp.s.value) if lp.s.value is not None else None
+    return status, margin, time.perf_counter() - t
+
+
+def _attempts(ts: TSModel, options: DesignOptions, solver: str):
+    """The first try, then one with another scaling, then another solver."""
+    other = "SCS" if solver != "SCS" else "CLARABEL"
+    yield solver, lmi.default_scaling(ts, options), None
+    yield solver, lmi.default_scaling(ts, options, stretch=0.3), f"retried {solver} with another scaling"
+    yield other, lmi.default_scaling(ts, options), f"retried with {other}"
+
+
+def _margin_is_positive(margin: float | None) -> bool:
+    return margin is not None and margin > 1e-6 * lmi.SMARGIN_CAP
+
+
+def synthesize(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL") -> Design:
+    """Solve the PDC LMIs for ``ts`` and ``options`` and return a verified design."""
+    _check_x0_in_region(ts, options)
+    notes: list[str] = []
+    infeasible_votes = 0
+    for name, scaling, note in _attempts(ts, options, solver):
+        if note:
+            notes.append(note)
+        t = time.perf_counter()
+        lp = lmi.build_problem(ts, options, scaling)
+        build = time.perf_counter() - t
+        status, margin, solve = _solve(lp, name)
+        design = _accept(ts, options, lp, name, status, margin, build, solve, notes)
+        if design is not None:
+            return design
+        if status in ("optimal", "optimal_inaccurate", "infeasible") and not _margin_is_positive(margin):
+            infeasible_votes += 1
+            if status == "infeasible" or status == "optimal":
+                raise InfeasibleError(f"infeasible for these options ({options.describe()}) "
+                                      f"with structure {ts.structure}")
+        notes.append(f"{name}: {status}" + (f", margin {margin:.3g}" if margin is not None else ""))
+    raise SolverFailure("no solver found a verified design for these options "
+                        f"({options.describe()}): " + "; ".join(notes))
+
+
+def _accept(ts, options, lp, name, status, margin, build, solve, notes) -> Design | None:
+    if status not in ("optimal", "optimal_inaccurate") or not _margin_is_positive(margin):
+        return None
+    P, K = lmi.unscale(lp)
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(K))):
+        return None
+    check = verify_design(ts, replace(options, alpha=float(lp.alpha.value) * lp.scaling.w), P, K)
+    if not check.verified:
+        notes.append(f"{name} answer failed verification: {'; '.join(check.failures)}")
+        return None
+    return Design(ts, replace(options, alpha=float(lp.alpha.value) * lp.scaling.w), P, K, name,
+                  build, solve, check, tuple(notes))
+
+
+def max_alpha(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL",
+              rel_tol: float = 0.02, alpha_cap: float = 1e4, progress=None) -> Design:
+    """Largest decay rate α (1/s) meeting the other options, by bisection.
+
+    The problem is compiled once with α as a cvxpy parameter; each step only
+    re-solves. Returns the verified design at the best α found.
+    """
+    _check_x0_in_region(ts, options)
+    t = time.perf_counter()
+    lp = lmi.build_problem(ts, replace(options, alpha=0.0), lmi.default_scaling(ts, options))
+    build = time.perf_counter() - t
+    solve_total = 0.0
+
+    def feasible(alpha: float) -> Design | None:
+        nonlocal solve_total
+        lp.alpha.value = alpha / lp.scaling.w
+        status, margin, solve = _solve(lp, solver)
+        solve_total += solve
+        if progress:
+            progress(alpha, status, margin)
+        return _accept(ts, replace(options, alpha=alpha), lp, solver, status, margin, build, solve, [])
+
+    best = feasible(0.0)
+    if best is None:
+        raise InfeasibleError(f"infeasible even with alpha = 0 ({options.describe()}) "
+                              f"with structure {ts.structure}")
+    lo, hi = 0.0, max(options.alpha, 1.0)
+    while hi < alpha_cap:
+        d = feasible(hi)
+        if d is None:
+            break
+        best, lo, hi = d, hi, 2.0 * hi
+    while hi - lo > rel_tol * max(lo, 1e-3):
+        mid = 0.5 * (lo + hi)
+        d = feasible(mid)
+        if d is None:
+            hi = mid
+        else:
+            best, lo = d, mid
+    return replace(best, build_time_s=build, solve_time_s=solve_total,
+                   notes=best.notes + (f"max-alpha bisection: alpha in [{lo:.4g}, {hi:.4g}) 1/s",))
+
+
+# --- JSON ------------------------------------------------------------------------------------
+
+def design_to_dict(d: Design) -> dict:
+    ts = d.ts
+    return {
+        "format": FORMAT,
+        "structure": ts.structure,
+        "premises": [{"name": n, "z_min": lo, "z_max": hi} for n, lo, hi in zip(ts.premises, ts.z_min, ts.z_max)],
+        "rules": list(ts.labels),
+        "gains": d.K.tolist(),
+        "P": d.P.tolist(),
+        "options": {**asdict(d.options), "x0": list(d.options.x0)},
+        "params": asdict(ts.params),
+        "region": asdict(ts.region),
+        "solver": d.solver,
+        "build_time_s": d.build_time_s,
+        "solve_time_s": d.solve_time_s,
+        "closed_loop_radius": d.closed_loop_radius,
+        "verification": d.verification.to_dict(),
+        "notes": list(d.notes),
+    }
+
+
+def save_design(d: Design, path: str | Path) -> None:
+    Path(path).write_text(json.dumps(design_to_dict(d), indent=2) + "\n")
+
+
+def load_design(path: str | Path) -> Design:
+    """Read a design file, rebuilding the T–S model and re-verifying the gains.
+
+    Raises ``DesignError`` with one line when the file is missing, malformed,
+    or does not verify.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DesignError(f"design file not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DesignError(f"design file {path} is not valid JSON: {e}") from None
+    try:
+        if data.get("format") != FORMAT:
+            raise ValueError(f"format is {data.get('format')!r}, expected {FORMAT!r}")
+        ts = build_ts_model(ArmParams.from_dict(data["params"]), data["structure"], Region(**data["region"]))
+        opts = dict(data["options"])
+        opts["x0"] = tuple(float(v) for v in opts["x0"])
+        options = DesignOptions(**opts)
+        K = np.array(data["gains"], dtype=float)
+        P = np.array(data["P"], dtype=float)
+        if K.shape != (ts.n_rules, 6) or P.shape != (6, 6):
+            raise ValueError(f"gains must be {ts.n_rules}x6 and P 6x6, got {K.shape} and {P.shape}")
+        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(P))):
+            raise ValueError("gains and P must be finite")
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        msg = f"missing field {e}" if isinstance(e, KeyError) else str(e)
+        raise DesignError(f"design file {path} is malformed: {msg}") from None
+    check = verify_design(ts, options, P, K)
+    if not check.verified:
+        raise DesignError(f"design file {path} fails verification: {'; '.join(check.failures)}")
+    return Design(ts, options, P, K, str(data.get("solver", "?")), float(data.get("build_time_s", math.nan)),
+                  float(data.get("solve_time_s", math.nan)), check, tuple(data.get("notes", ())))

@@ -1,0 +1,75 @@
+"""Premise variables, memberships, rule weights and the PDC law (paper Eqs. 17–34).
+
+Standard library only: this module runs inside the controller FMU. The premises
+are computed from the plant physics in ``plant_fmu.model`` (written once).
+"""
+
+from __future__ import annotations
+
+from plant_fmu import model
+
+#: Premise names of each structure, in the order of the rule bits (first = MSB).
+STRUCTURES = {
+    "paper16": ("z1", "z2", "z3", "z4"),
+    "reduced4": ("K_gb", "K_f"),
+}
+
+
+def premise_values(structure: str, p: model.ArmParams, x) -> tuple[float, ...]:
+    """Premise variables of ``structure`` at state x (SI units).
+
+    ``paper16``: z₁ = −K_gb/J_m, z₂ = K_gb/J_m, z₃ = −(d_gb + K_f)/J_m,
+    z₄ = −(K_gb + K_arm)/J_g (1/s², 1/s, 1/s²). ``reduced4``: K_gb (N·m/rad), K_f (N·m·s/rad).
+    """
+    K_gb = model.gearbox_stiffness(p, x[0] - x[1])
+    K_f = model.friction_secant(p, x[3])
+    if structure == "paper16":
+        return (
+            -K_gb / p.J_motor,
+            K_gb / p.J_motor,
+            -(p.d_gb + K_f) / p.J_motor,
+            -(K_gb + p.K_arm) / p.J_gear,
+        )
+    if structure == "reduced4":
+        return (K_gb, K_f)
+    raise ValueError(f"unknown T-S structure {structure!r}; known: {', '.join(STRUCTURES)}")
+
+
+def big_membership(z: float, z_min: float, z_max: float) -> float:
+    """Weight on z_max, L₁ = (z − z_min)/(z_max − z_min), clipped to [0, 1]."""
+    if z_max <= z_min:
+        return 1.0
+    L1 = (z - z_min) / (z_max - z_min)
+    return 0.0 if L1 < 0.0 else 1.0 if L1 > 1.0 else L1
+
+
+def rule_weights(z, z_min, z_max) -> list[float]:
+    """Normalized weights of the 2ⁿ corner rules in the paper's order.
+
+    Rule j (0-based) has bit k of j (MSB first) = 1 for "premise k is Big".
+    Weights are ≥ 0 and sum to 1 (memberships are clipped outside the bounds).
+    """
+    weights = [1.0]
+    for zk, lo, hi in zip(z, z_min, z_max):
+        big = big_membership(zk, lo, hi)
+        small = 1.0 - big
+        weights = [w * m for w in weights for m in (small, big)]
+    return weights
+
+
+def in_bounds(z, z_min, z_max) -> bool:
+    """True when every premise lies within its designed bounds."""
+    return all(lo <= zk <= hi for zk, lo, hi in zip(z, z_min, z_max))
+
+
+def pdc_torque(weights, gains, x, theta_ref: float) -> float:
+    """PDC law u = Σⱼ wⱼ Kⱼ (x − x_ref), x_ref = [θ_ref]*3 + [0]*3, in N·m.
+
+    ``gains`` is a sequence of r rows of 6 gains (N·m/rad, N·m·s/rad).
+    """
+    e = (x[0] - theta_ref, x[1] - theta_ref, x[2] - theta_ref, x[3], x[4], x[5])
+    u = 0.0
+    for w, K in zip(weights, gains):
+        if w:
+            u += w * (K[0] * e[0] + K[1] * e[1] + K[2] * e[2] + K[3] * e[3] + K[4] * e[4] + K[5] * e[5])
+    return u

@@ -1,0 +1,1 @@
+"""Co-simulation master, reference simulation and command line of ts-pdc-cosim."""

@@ -1,0 +1,186 @@
+"""Command line: ``python -m cosim {design,build,run,check} …``.
+
+Every expected failure (bad parameters, infeasible options, bad files) ends with
+one ``error:`` line on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class CLIError(Exception):
+    """An expected failure, reported as one line."""
+
+
+def _load_params(path: str | None):
+    from plant_fmu.model import ArmParams
+
+    if path is None:
+        return ArmParams()
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise CLIError(f"parameter file not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CLIError(f"parameter file {path} is not valid JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise CLIError(f"parameter file {path} must hold a JSON object of name: value")
+    try:
+        return ArmParams.from_dict(data)
+    except (TypeError, ValueError) as e:
+        raise CLIError(f"parameter file {path}: {e}") from None
+
+
+def _x0(text: str | None):
+    from controller_fmu.lmi import PAPER_X0
+
+    if text is None:
+        return PAPER_X0
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CLIError(f"--x0 must be 6 comma-separated numbers (rad, rad/s), got {text!r}") from None
+    if len(values) != 6:
+        raise CLIError(f"--x0 must have 6 entries, got {len(values)}")
+    return values
+
+
+def make_design(args, progress=print):
+    """Design from parsed ``design`` options (shared by ``design`` and ``build``)."""
+    from controller_fmu.design import max_alpha, synthesize
+    from controller_fmu.lmi import DesignOptions
+    from controller_fmu.tsmodel import Region, build_ts_model
+
+    params = _load_params(args.params)
+    try:
+        region = Region(args.delta_max, args.omega_max)
+        options = DesignOptions(alpha=args.alpha, mu=None if args.mu == 0 else args.mu, x0=_x0(args.x0),
+                                relaxed=args.relaxed, pole_radius=args.pole_radius,
+                                contain_region=args.contain_region)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    t = time.perf_counter()
+    ts = build_ts_model(params, args.structure, region)
+    if args.max_alpha:
+        def step(alpha, status, margin):
+            progress(f"  alpha = {alpha:8.4f} 1/s: {'feasible' if margin and margin > 0 else 'infeasible'}")
+        progress(f"bisecting on alpha for {args.structure} ({options.describe()}) ...")
+        design = max_alpha(ts, options, solver=args.solver, progress=step)
+    else:
+        design = synthesize(ts, options, solver=args.solver)
+    return design, time.perf_counter() - t
+
+
+def add_design_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("design options")
+    g.add_argument("--structure", choices=("paper16", "reduced4"), default="paper16",
+                   help="T-S structure: the paper's 16 rules (z1..z4) or 4 rules on K_gb, K_f (default paper16)")
+    g.add_argument("--alpha", type=float, default=3.0, help="decay rate alpha in 1/s (default 3)")
+    g.add_argument("--max-alpha", action="store_true", help="find the largest feasible alpha by bisection")
+    g.add_argument("--mu", type=float, default=10.0,
+                   help="bound on |tau_in| in N.m for trajectories from x0; 0 = none (default 10)")
+    g.add_argument("--x0", help="initial state 'th_m,th_g,th_a,w_m,w_g,w_a' in rad, rad/s "
+                   "(default: the paper's, arm at 2 deg)")
+    g.add_argument("--relaxed", action="store_true", help="relaxed conditions of Tuan et al. (2001)")
+    g.add_argument("--pole-radius", type=float, help="closed-loop poles inside |s| < R (1/s)")
+    g.add_argument("--no-contain-region", dest="contain_region", action="store_false",
+                   help="do not require the invariant ellipsoid to stay in the operating region")
+    g.add_argument("--delta-max", type=float, default=2 * math.pi,
+                   help="region bound on the gearbox deflection |theta_m - theta_g| in rad (default 2*pi)")
+    g.add_argument("--omega-max", type=float, default=10.0,
+                   help="region bound on the motor speed |omega_m| in rad/s (default 10)")
+    g.add_argument("--params", help="JSON file of plant parameters (name: value, SI units) overriding defaults")
+    g.add_argument("--solver", default="CLARABEL", help="cvxpy SDP solver (default CLARABEL; SCS for comparison)")
+
+
+def cmd_design(args) -> int:
+    from controller_fmu.design import save_design
+
+    design, wall = make_design(args)
+    save_design(design, args.out)
+    v = design.verification
+    print(f"{design.ts.structure}: {design.ts.n_rules} rules, {design.options.describe()}")
+    print(f"solver {design.solver}: build {design.build_time_s:.3f} s, solve {design.solve_time_s:.3f} s, "
+          f"total {wall:.3f} s")
+    print(f"verified: {v.verified} ({v.n_lmis} LMIs, largest eigenvalue {v.max_eig:.3g} 1/s"
+          + (f", max |u| bound {v.max_input_bound:.4g} N.m" if v.max_input_bound is not None else "") + ")")
+    for note in design.notes:
+        print(f"note: {note}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    """Design (or load) and run the in-process reference simulation of the paper's scenario."""
+    from controller_fmu.design import load_design, save_design
+    from cosim.metrics import PAPER_RESULTS, summarize
+    from cosim.reference import simulate_continuous
+
+    if args.design:
+        design = load_design(args.design)
+    else:
+        design, _ = make_design(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_design(design, out / "design.json")
+    tr = simulate_continuous(design, design.options.x0, t_end=args.t_end)
+    summary = summarize(tr.t, tr.x[:, 2], tr.x[:, 5], tr.tau)
+    (out / "reference_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    from cosim.plots import plot_trajectory
+
+    plot_trajectory(tr, out, title=f"{design.ts.structure}, {design.options.describe()}")
+    print(f"{'':28s}{'paper':>12s}{'this run':>12s}")
+    for key, label in (("settling_time_s", "settling time (2 %) [s]"),
+                       ("peak_arm_velocity_rad_s", "peak arm velocity [rad/s]"),
+                       ("peak_torque_Nm", "peak motor torque [N.m]")):
+        print(f"{label:28s}{PAPER_RESULTS[key]:12.4g}{summary[key]:12.4g}")
+    print(f"wrote {out}/design.json, reference_summary.json and plots")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m cosim",
+        description="T-S fuzzy PDC control of a flexible-joint arm: LMI design, FMI 2.0 FMUs, co-simulation.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("design", help="solve the PDC LMIs and write a verified design (JSON)",
+                       description="Solve the PDC LMIs with cvxpy + Clarabel, verify the gains with numpy "
+                       "and write design.json.")
+    add_design_arguments(p)
+    p.add_argument("--out", default="design.json", help="output file (default design.json)")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("simulate", help="reference simulation (scipy, no FMI) of the paper's scenario",
+                       description="Design (or load --design) and simulate the nonlinear arm under the "
+                       "continuous PDC law with solve_ivp; write the summary and plots.")
+    add_design_arguments(p)
+    p.add_argument("--design", help="use this design file instead of designing")
+    p.add_argument("--t-end", type=float, default=3.0, help="simulated time in s (default 3)")
+    p.add_argument("--out", default="results", help="output folder (default results/)")
+    p.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv=None) -> int:
+    from controller_fmu.design import DesignError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (CLIError, DesignError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,52 @@
+"""PNG plots of a closed-loop run (paper Figs. 2–3 and the rule weights)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_trajectory(tr, out: Path, title: str = "") -> list[Path]:
+    """Write arm.png (position, velocity), torque.png and weights.png into ``out``."""
+    out = Path(out)
+    files = []
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
+    a1.plot(tr.t, np.degrees(tr.x[:, 2]))
+    a1.set_ylabel("arm position θ_arm [deg]")
+    a2.plot(tr.t, tr.x[:, 5], color="C1")
+    a2.set_ylabel("arm velocity ω_arm [rad/s]")
+    a2.set_xlabel("time [s]")
+    a1.set_title(f"Arm response (paper Fig. 2) — {title}")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+    files.append(_save(fig, out / "arm.png"))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(tr.t, tr.tau, color="C3")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("motor torque τ_in [N·m]")
+    ax.set_title(f"Motor torque (paper Fig. 3) — peak {np.max(np.abs(tr.tau)):.3g} N·m")
+    ax.grid(True, alpha=0.3)
+    files.append(_save(fig, out / "torque.png"))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.stackplot(tr.t, tr.w.T, labels=[f"w[{j + 1}]" for j in range(tr.w.shape[1])])
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("rule weight [1]")
+    ax.set_ylim(0, 1)
+    ax.set_title("Normalized rule weights (stacked)")
+    ax.legend(ncol=8, fontsize=6, loc="upper right")
+    files.append(_save(fig, out / "weights.png"))
+    return files
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
