@@ -1,0 +1,144 @@
+"""Build ArmPlant.fmu and TSPDCController.fmu with pythonfmu, then finish their
+modelDescription.xml (units, InitialUnknowns) so that they validate as FMI 2.0.
+
+Each FMU bundles the project's runtime modules under its own package name
+(``armplant_rt``, ``tspdc_rt``): two pythonfmu FMUs in one process share one
+interpreter, and a shared name would let one FMU run the other's copy.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import controller_fmu
+import plant_fmu
+from controller_fmu.interface import controller_units
+from plant_fmu.interface import UNIT_DEFINITIONS, plant_units
+
+PLANT_DIR = Path(plant_fmu.__file__).parent
+CONTROLLER_DIR = Path(controller_fmu.__file__).parent
+
+
+class BuildError(Exception):
+    pass
+
+
+def _stage(dest: Path, slave: Path, slave_name: str, package: str, modules: list[Path]) -> Path:
+    """Copy the slave script and runtime modules into ``dest`` with renamed imports."""
+    rename = re.compile(r"\b(plant_fmu|controller_fmu)\b")
+    pkg = dest / package
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(f'"""Runtime modules of the {slave_name} FMU (generated)."""\n')
+    for src in modules:
+        (pkg / src.name).write_text(rename.sub(package, src.read_text()))
+    script = dest / f"{slave_name}.py"
+    script.write_text(rename.sub(package, slave.read_text()))
+    return script
+
+
+def _forget_modules(*names: str) -> None:
+    # pythonfmu imports the staged script by name; a stale copy from an earlier
+    # build in this process would otherwise be reused.
+    for mod in list(sys.modules):
+        if mod.split(".")[0] in names:
+            del sys.modules[mod]
+
+
+def _pythonfmu_build(script: Path, package: Path, extra: list[Path], out: Path) -> Path:
+    from pythonfmu.builder import FmuBuilder
+
+    _forget_modules(script.stem, package.name)
+    saved_path = list(sys.path)
+    try:
+        return Path(FmuBuilder.build_FMU(script, dest=out, project_files=[package, *extra],
+                                         canGetAndSetFMUstate=True, canSerializeFMUstate=True))
+    finally:
+        sys.path[:] = saved_path
+        _forget_modules(script.stem, package.name)
+
+
+def finish_model_description(xml: bytes, units: dict[str, str]) -> bytes:
+    """Add UnitDefinitions, a unit on every Real and the InitialUnknowns.
+
+    Raises BuildError when a Real has no known unit or a variable no description.
+    """
+    root = ET.fromstring(xml)
+    used = set()
+    for sv in root.iter("ScalarVariable"):
+        name = sv.get("name")
+        if not sv.get("description"):
+            raise BuildError(f"variable {name} has no description")
+        real = sv.find("Real")
+        if real is not None:
+            if name not in units:
+                raise BuildError(f"no unit known for Real variable {name}")
+            real.set("unit", units[name])
+            used.add(units[name])
+    unit_defs = ET.Element("UnitDefinitions")
+    for unit in sorted(used):
+        u = ET.SubElement(unit_defs, "Unit", name=unit)
+        if UNIT_DEFINITIONS[unit]:
+            ET.SubElement(u, "BaseUnit", {k: str(v) for k, v in UNIT_DEFINITIONS[unit].items()})
+    children = list(root)
+    cs_index = next(i for i, c in enumerate(children) if c.tag == "CoSimulation")
+    root.insert(cs_index + 1, unit_defs)
+
+    structure = root.find("ModelStructure")
+    outputs = structure.find("Outputs")
+    if outputs is not None and structure.find("InitialUnknowns") is None:
+        initial = ET.Element("InitialUnknowns")
+        for unknown in outputs:
+            ET.SubElement(initial, "Unknown", index=unknown.get("index"))
+        structure.insert(list(structure).index(outputs) + 1, initial)
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _rewrite_model_description(fmu: Path, units: dict[str, str]) -> None:
+    with zipfile.ZipFile(fmu) as z:
+        entries = {info: z.read(info.filename) for info in z.infolist()}
+    with zipfile.ZipFile(fmu.with_suffix(".tmp"), "w", zipfile.ZIP_DEFLATED) as z:
+        for info, data in entries.items():
+            if info.filename == "modelDescription.xml":
+                data = finish_model_description(data, units)
+            z.writestr(info.filename, data)
+    fmu.with_suffix(".tmp").replace(fmu)
+
+
+def build_plant(out_dir: str | Path) -> Path:
+    """Build ``ArmPlant.fmu`` into ``out_dir``; returns its path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="armplant_") as tmp:
+        script = _stage(Path(tmp), PLANT_DIR / "slave.py", "armplant_slave", "armplant_rt",
+                        [PLANT_DIR / n for n in ("model.py", "integrator.py", "interface.py")])
+        fmu = _pythonfmu_build(script, Path(tmp) / "armplant_rt", [], out / "ArmPlant.fmu")
+    _rewrite_model_description(fmu, plant_units())
+    return fmu
+
+
+def build_controller(design: dict, out_dir: str | Path) -> Path:
+    """Build ``TSPDCController.fmu`` for a design (its JSON dict) into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="tspdc_") as tmp:
+        script = _stage(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt",
+                        [PLANT_DIR / "model.py", CONTROLLER_DIR / "pdc.py", CONTROLLER_DIR / "interface.py"])
+        design_file = Path(tmp) / "tspdc_design.json"
+        design_file.write_text(json.dumps(design, indent=1))
+        fmu = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], out / "TSPDCController.fmu")
+    _rewrite_model_description(fmu, controller_units(design["structure"], len(design["gains"])))
+    return fmu
+
+
+def runtime_sources(fmu: str | Path) -> dict[str, str]:
+    """Python sources bundled in an FMU's resources, excluding pythonfmu itself."""
+    with zipfile.ZipFile(fmu) as z:
+        return {n: z.read(n).decode() for n in z.namelist()
+                if n.startswith("resources/") and n.endswith(".py") and "/pythonfmu/" not in n}
