@@ -38,6 +38,7 @@ class TSPDCController(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self.refused = ""
         design = json.loads((Path(self.resources) / DESIGN_FILE).read_text())
         self.structure = design["structure"]
         self.n_rules = len(design["gains"])
@@ -93,8 +94,11 @@ class TSPDCController(Fmi2Slave):
     def exit_initialization_mode(self):
         problem = model.check_parameters(self.par) or self._check_design()
         if problem:
-            self.log(f"TSPDCController refuses to initialize: {problem}", status=Fmi2Status.error)
-            raise ValueError(problem)  # pythonfmu reports this as a non-OK status
+            # Raising here would give fmi2Fatal, but pythonfmu 0.7's exception path corrupts a
+            # Python host's reference counts; so log the error and discard every doStep.
+            self.refused = f"TSPDCController refuses to initialize: {problem}"
+            self.log(self.refused, status=Fmi2Status.error)
+            return
         self._p = model.ArmParams(**self.par)
         self._compute(0.0)
 
@@ -111,6 +115,9 @@ class TSPDCController(Fmi2Slave):
         return None
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.refused:
+            self.log(self.refused, status=Fmi2Status.error)
+            return False
         if not (math.isfinite(step_size) and step_size > 0.0):
             self.log(f"TSPDCController: step size must be > 0 s, got {step_size!r}", status=Fmi2Status.error)
             return False
@@ -139,7 +146,7 @@ class TSPDCController(Fmi2Slave):
         return {"x": list(self.x), "theta_ref": self.theta_ref, "tau_max": self.tau_max, "tau_in": self.tau_in,
                 "w": list(self.w), "in_region": self.in_region, "K": [list(r) for r in self.K],
                 "z_min": list(self.z_min), "z_max": list(self.z_max), "par": dict(self.par),
-                "initialized": self._p is not None}
+                "initialized": self._p is not None, "refused": self.refused}
 
     def _set_fmu_state(self, state):
         self.x, self.theta_ref = list(state["x"]), float(state["theta_ref"])
@@ -147,5 +154,5 @@ class TSPDCController(Fmi2Slave):
         self.w, self.in_region = list(state["w"]), bool(state["in_region"])
         self.K = [list(r) for r in state["K"]]
         self.z_min[:], self.z_max[:] = state["z_min"], state["z_max"]
-        self.par = dict(state["par"])
+        self.par, self.refused = dict(state["par"]), str(state["refused"])
         self._p = model.ArmParams(**self.par) if state["initialized"] else None

@@ -94,7 +94,7 @@ def _extremes(fun, upper: float) -> tuple[float, float, float, float]:
         best_s, best_v = grid[k], values[k]
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
         if hi > lo:
-            res = minimize_scalar(lambda s: sign * fun(s), bounds=(lo, hi), method="bounded",
+            res = minimize_scalar(lambda s, sign=sign: sign * fun(s), bounds=(lo, hi), method="bounded",
                                   options={"xatol": 1e-12 * max(upper, 1.0)})
             if sign * res.fun < sign * best_v:
                 best_s, best_v = float(res.x), sign * float(res.fun)

@@ -13,13 +13,15 @@ import re
 import sys
 import tempfile
 import zipfile
+from dataclasses import asdict
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import controller_fmu
 import plant_fmu
-from controller_fmu.interface import controller_units
-from plant_fmu.interface import UNIT_DEFINITIONS, plant_units
+from controller_fmu.interface import controller_units, gain_name
+from plant_fmu.interface import INTEGRATOR_PARAMETERS, UNIT_DEFINITIONS, plant_units
+from plant_fmu.model import ArmParams
 
 PLANT_DIR = Path(plant_fmu.__file__).parent
 CONTROLLER_DIR = Path(controller_fmu.__file__).parent
@@ -63,8 +65,10 @@ def _pythonfmu_build(script: Path, package: Path, extra: list[Path], out: Path) 
         _forget_modules(script.stem, package.name)
 
 
-def finish_model_description(xml: bytes, units: dict[str, str]) -> bytes:
-    """Add UnitDefinitions, a unit on every Real and the InitialUnknowns.
+def finish_model_description(xml: bytes, units: dict[str, str], starts: dict[str, float]) -> bytes:
+    """Add UnitDefinitions, a unit on every Real and the InitialUnknowns, and write
+    the ``starts`` given with 17 significant digits (pythonfmu writes 16, which does
+    not round-trip every double).
 
     Raises BuildError when a Real has no known unit or a variable no description.
     """
@@ -79,6 +83,8 @@ def finish_model_description(xml: bytes, units: dict[str, str]) -> bytes:
             if name not in units:
                 raise BuildError(f"no unit known for Real variable {name}")
             real.set("unit", units[name])
+            if name in starts and real.get("start") is not None:
+                real.set("start", repr(float(starts[name])))
             used.add(units[name])
     unit_defs = ET.Element("UnitDefinitions")
     for unit in sorted(used):
@@ -100,13 +106,13 @@ def finish_model_description(xml: bytes, units: dict[str, str]) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _rewrite_model_description(fmu: Path, units: dict[str, str]) -> None:
+def _rewrite_model_description(fmu: Path, units: dict[str, str], starts: dict[str, float]) -> None:
     with zipfile.ZipFile(fmu) as z:
         entries = {info: z.read(info.filename) for info in z.infolist()}
     with zipfile.ZipFile(fmu.with_suffix(".tmp"), "w", zipfile.ZIP_DEFLATED) as z:
         for info, data in entries.items():
             if info.filename == "modelDescription.xml":
-                data = finish_model_description(data, units)
+                data = finish_model_description(data, units, starts)
             z.writestr(info.filename, data)
     fmu.with_suffix(".tmp").replace(fmu)
 
@@ -119,7 +125,9 @@ def build_plant(out_dir: str | Path) -> Path:
         script = _stage(Path(tmp), PLANT_DIR / "slave.py", "armplant_slave", "armplant_rt",
                         [PLANT_DIR / n for n in ("model.py", "integrator.py", "interface.py")])
         fmu = _pythonfmu_build(script, Path(tmp) / "armplant_rt", [], out / "ArmPlant.fmu")
-    _rewrite_model_description(fmu, plant_units())
+    defaults = asdict(ArmParams())
+    defaults.update({name: info[1] for name, info in INTEGRATOR_PARAMETERS.items()})
+    _rewrite_model_description(fmu, plant_units(), defaults)
     return fmu
 
 
@@ -133,7 +141,12 @@ def build_controller(design: dict, out_dir: str | Path) -> Path:
         design_file = Path(tmp) / "tspdc_design.json"
         design_file.write_text(json.dumps(design, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], out / "TSPDCController.fmu")
-    _rewrite_model_description(fmu, controller_units(design["structure"], len(design["gains"])))
+    starts = dict(design["params"])
+    for j, row in enumerate(design["gains"], start=1):
+        starts.update({gain_name(j, i): k for i, k in enumerate(row, start=1)})
+    for k, premise in enumerate(design["premises"], start=1):
+        starts[f"z_min[{k}]"], starts[f"z_max[{k}]"] = premise["z_min"], premise["z_max"]
+    _rewrite_model_description(fmu, controller_units(design["structure"], len(design["gains"])), starts)
     return fmu
 
 

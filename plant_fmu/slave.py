@@ -29,6 +29,7 @@ class ArmPlant(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self.refused = ""
         defaults = model.ArmParams()
         self.par = {name: getattr(defaults, name) for name in model.PARAMETER_INFO}
         self.opt = {name: info[1] for name, info in INTEGRATOR_PARAMETERS.items()}
@@ -76,8 +77,11 @@ class ArmPlant(Fmi2Slave):
     def exit_initialization_mode(self):
         problem = model.check_parameters(self.par) or self._check_options()
         if problem:
-            self.log(f"ArmPlant refuses to initialize: {problem}", status=Fmi2Status.error)
-            raise ValueError(problem)  # pythonfmu reports this as a non-OK status
+            # Raising here would give fmi2Fatal, but pythonfmu 0.7's exception path corrupts a
+            # Python host's reference counts; so log the error and discard every doStep.
+            self.refused = f"ArmPlant refuses to initialize: {problem}"
+            self.log(self.refused, status=Fmi2Status.error)
+            return
         self._p = model.ArmParams(**self.par)
         self.x = list(self.x0)
         self.h_next = self.opt["max_substep"]
@@ -95,6 +99,9 @@ class ArmPlant(Fmi2Slave):
         return None
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.refused:
+            self.log(self.refused, status=Fmi2Status.error)
+            return False
         if not (math.isfinite(step_size) and step_size > 0.0):
             self.log(f"ArmPlant: step size must be > 0 s, got {step_size!r}", status=Fmi2Status.error)
             return False
@@ -123,12 +130,13 @@ class ArmPlant(Fmi2Slave):
     def _get_fmu_state(self):
         return {"x": list(self.x), "x0": list(self.x0), "par": dict(self.par), "opt": dict(self.opt),
                 "fixed_substeps": self.fixed_substeps, "tau_in": self.tau_in, "h_next": self.h_next,
-                "initialized": self.initialized}
+                "initialized": self.initialized, "refused": self.refused}
 
     def _set_fmu_state(self, state):
         self.x, self.x0 = list(state["x"]), list(state["x0"])
         self.par, self.opt = dict(state["par"]), dict(state["opt"])
         self.fixed_substeps, self.tau_in = int(state["fixed_substeps"]), float(state["tau_in"])
         self.h_next, self.initialized = float(state["h_next"]), bool(state["initialized"])
+        self.refused = str(state["refused"])
         if self.initialized:
             self._p = model.ArmParams(**self.par)

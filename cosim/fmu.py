@@ -1,0 +1,169 @@
+"""A thin, name-based handle on one FMI 2.0 co-simulation FMU (fmpy's FMU2Slave).
+
+It captures the FMU's log messages so that a failing call can be reported with
+what the FMU said, and looks variables up by name once, not per step.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from ctypes import byref
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.fmi2 import calloc as _calloc
+from fmpy.fmi2 import free as _free
+
+STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+class FMUError(Exception):
+    """A call into an FMU returned a non-OK status; the message carries its log."""
+
+
+@dataclass(frozen=True)
+class LogMessage:
+    status: str
+    category: str
+    text: str
+
+
+class Component:
+    """One instance of a co-simulation FMU, addressed by variable names.
+
+    Parameters
+    ----------
+    path : str or Path
+        The .fmu file (extracted to a temporary folder, removed by :meth:`free`).
+    instance_name : str
+        Name of the instance (shown in its log messages).
+    """
+
+    def __init__(self, path: str | Path, instance_name: str, unzip_dir: str | None = None):
+        self.path = Path(path)
+        self.name = instance_name
+        self.md = read_model_description(str(self.path))
+        if self.md.coSimulation is None:
+            raise FMUError(f"{self.path.name} is not a co-simulation FMU")
+        self._own_dir = unzip_dir is None
+        self.unzip_dir = unzip_dir or extract(str(self.path), tempfile.mkdtemp(prefix="cosim_"))
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.log: list[LogMessage] = []
+        self._callbacks = self._make_callbacks()
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
+        self._instantiated = False
+
+    def _make_callbacks(self) -> fmi2CallbackFunctions:
+        def logger(component, instance, status, category, message):
+            self.log.append(LogMessage(STATUS[status] if 0 <= status < len(STATUS) else str(status),
+                                       (category or b"").decode(errors="replace"),
+                                       (message or b"").decode(errors="replace")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        try:  # fmpy's proxy formats the printf-style varargs of the logger
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(byref(cb))
+        except Exception:  # noqa: BLE001 - without the proxy messages are still delivered unformatted
+            pass
+        return cb
+
+    # -- calls, each raising FMUError with the FMU's own words on a non-OK status ----------------
+    def call(self, what: str, fn, *args, **kwargs):
+        """Call ``fn``; a non-OK status, or an ERROR/FATAL logged meanwhile, raises FMUError."""
+        n = len(self.log)
+        try:
+            result = fn(*args, **kwargs)
+        except FMICallException as e:
+            raise FMUError(f"{self.name}: {what} failed ({e}): {self._said(n)}") from None
+        if any(m.status in ("ERROR", "FATAL") for m in self.log[n:]):
+            # Some FMUs (pythonfmu ones among them) can only report an error by logging it.
+            raise FMUError(f"{self.name}: {what} logged an error: {self._said(n)}")
+        return result
+
+    def _said(self, n: int) -> str:
+        return "; ".join(m.text for m in self.log[n:] if m.status != "OK") or "no message logged"
+
+    def instantiate(self, logging_on: bool = True) -> None:
+        self.call("instantiate", self.slave.instantiate, callbacks=self._callbacks, loggingOn=logging_on)
+        self._instantiated = True
+
+    def setup(self, start_time: float = 0.0, stop_time: float | None = None) -> None:
+        self.call("setupExperiment", self.slave.setupExperiment, startTime=start_time, stopTime=stop_time)
+
+    def enter_initialization(self) -> None:
+        self.call("enterInitializationMode", self.slave.enterInitializationMode)
+
+    def exit_initialization(self) -> None:
+        self.call("exitInitializationMode", self.slave.exitInitializationMode)
+
+    def initialize(self, values: dict | None = None, start_time: float = 0.0) -> None:
+        """setupExperiment, set ``values`` in initialization mode, exit it."""
+        self.setup(start_time)
+        self.enter_initialization()
+        if values:
+            self.set(values)
+        self.exit_initialization()
+
+    def vr(self, name: str) -> int:
+        try:
+            return self.variables[name].valueReference
+        except KeyError:
+            raise FMUError(f"{self.name}: no variable named {name!r} in {self.path.name}") from None
+
+    def set(self, values: dict) -> None:
+        """Set variables by name; the FMI type comes from the modelDescription."""
+        by_type: dict[str, tuple[list, list]] = {}
+        for name, value in values.items():
+            vrs, vals = by_type.setdefault(self.variables[name].type if name in self.variables else "?", ([], []))
+            vrs.append(self.vr(name))
+            vals.append(value)
+        for typ, (vrs, vals) in by_type.items():
+            setter = {"Real": self.slave.setReal, "Integer": self.slave.setInteger,
+                      "Boolean": self.slave.setBoolean, "String": self.slave.setString}[typ]
+            self.call(f"set {typ}", setter, vrs, vals)
+
+    def get(self, names) -> list:
+        """Values of the named variables, in order."""
+        out = []
+        for name in names:
+            typ = self.variables[name].type if name in self.variables else "?"
+            getter = {"Real": self.slave.getReal, "Integer": self.slave.getInteger,
+                      "Boolean": self.slave.getBoolean, "String": self.slave.getString}.get(typ)
+            if getter is None:
+                raise FMUError(f"{self.name}: no variable named {name!r}")
+            out.append(self.call(f"get {name}", getter, [self.vr(name)])[0])
+        return out
+
+    def step(self, t: float, h: float) -> None:
+        self.call(f"doStep at t = {t:g} s", self.slave.doStep, currentCommunicationPoint=t, communicationStepSize=h)
+
+    def reset(self) -> None:
+        self.call("reset", self.slave.reset)
+
+    def terminate(self) -> None:
+        self.call("terminate", self.slave.terminate)
+
+    def free(self) -> None:
+        """Free the instance and the library, and remove the extracted files."""
+        try:
+            if self._instantiated:
+                self.slave.fmi2FreeInstance(self.slave.component)
+        finally:
+            self._instantiated = False
+            if self._own_dir:
+                shutil.rmtree(self.unzip_dir, ignore_errors=True)

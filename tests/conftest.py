@@ -1,0 +1,52 @@
+"""Shared fixtures: the default design and the two FMUs built from it (once per run)."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller_fmu.design import Design, design_to_dict, synthesize
+from controller_fmu.lmi import DesignOptions
+from controller_fmu.tsmodel import build_ts_model
+
+
+@pytest.fixture(scope="session")
+def default_design() -> Design:
+    return synthesize(build_ts_model(), DesignOptions())
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory, default_design):
+    from cosim.build import build_controller, build_plant
+
+    out = tmp_path_factory.mktemp("fmus")
+    build_plant(out)
+    build_controller(design_to_dict(default_design), out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def plant_path(fmu_dir):
+    return fmu_dir / "ArmPlant.fmu"
+
+
+@pytest.fixture(scope="session")
+def controller_path(fmu_dir):
+    return fmu_dir / "TSPDCController.fmu"
+
+
+@pytest.fixture
+def component():
+    """Factory of instantiated cosim.fmu.Component objects, freed after the test."""
+    from cosim.fmu import Component
+
+    made = []
+
+    def make(path, name="instance"):
+        c = Component(path, name)
+        c.instantiate()
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.free()
