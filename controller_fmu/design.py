@@ -101,7 +101,6 @@ def synthesize(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL") ->
     """Solve the PDC LMIs for ``ts`` and ``options`` and return a verified design."""
     _check_x0_in_region(ts, options)
     notes: list[str] = []
-    infeasible_votes = 0
     for name, scaling, note in _attempts(ts, options, solver):
         if note:
             notes.append(note)
@@ -112,11 +111,9 @@ def synthesize(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL") ->
         design = _accept(ts, options, lp, name, status, margin, build, solve, notes)
         if design is not None:
             return design
-        if status in ("optimal", "optimal_inaccurate", "infeasible") and not _margin_is_positive(margin):
-            infeasible_votes += 1
-            if status == "infeasible" or status == "optimal":
-                raise InfeasibleError(f"infeasible for these options ({options.describe()}) "
-                                      f"with structure {ts.structure}")
+        if status == "infeasible" or (status == "optimal" and not _margin_is_positive(margin)):
+            raise InfeasibleError(f"infeasible for these options ({options.describe()}) "
+                                  f"with structure {ts.structure}")
         notes.append(f"{name}: {status}" + (f", margin {margin:.3g}" if margin is not None else ""))
     raise SolverFailure("no solver found a verified design for these options "
                         f"({options.describe()}): " + "; ".join(notes))

@@ -85,18 +85,22 @@ class TSModel:
 
 
 def _extremes(fun, upper: float) -> tuple[float, float, float, float]:
-    """(min, argmin, max, argmax) of fun on [0, upper]: dense grid, then refined."""
-    grid = np.linspace(0.0, upper, 4001)
+    """(min, argmin, max, argmax) of fun on [0, upper]: grid search, then bounded refinement.
+
+    The grid is uniform plus geometric towards 0, so features far narrower than
+    upper/4000 (a small Stribeck velocity or tanh scale) are not stepped over.
+    """
+    grid = np.unique(np.concatenate([np.linspace(0.0, upper, 4001), np.geomspace(upper * 1e-9, upper, 4001)]))
     values = np.array([fun(s) for s in grid])
     out = []
-    for sign in (1.0, -1.0):
+    for sign in (1.0, -1.0):  # minimize sign·fun: the minimum, then the maximum
         k = int(np.argmin(sign * values))
         best_s, best_v = grid[k], values[k]
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
         if hi > lo:
             res = minimize_scalar(lambda s, sign=sign: sign * fun(s), bounds=(lo, hi), method="bounded",
                                   options={"xatol": 1e-12 * max(upper, 1.0)})
-            if sign * res.fun < sign * best_v:
+            if res.fun < sign * best_v:
                 best_s, best_v = float(res.x), sign * float(res.fun)
         out += [best_v, best_s]
     return out[0], out[1], out[2], out[3]

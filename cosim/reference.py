@@ -62,7 +62,8 @@ def simulate_sampled(design: Design, x0, t_end: float = 3.0, h: float = 1e-3, th
     """Nonlinear plant under the PDC law sampled every h s with a zero-order hold.
 
     ``delay_steps = 0`` applies u(x(t_k)) on [t_k, t_k+1) (Gauss–Seidel master);
-    ``delay_steps = 1`` applies u(x(t_k−1)) (Jacobi master), u = 0 before the first sample.
+    ``delay_steps = 1`` applies u(x(t_k−1)) (Jacobi master), and u(x(t_0)) on the first
+    interval: the controller FMU computes u(x(t_0)) when it leaves initialization.
     """
     p = design.ts.params
     u, weights = pdc_law(design, theta_ref, tau_max)
@@ -70,7 +71,7 @@ def simulate_sampled(design: Design, x0, t_end: float = 3.0, h: float = 1e-3, th
     X = np.empty((n + 1, 6))
     tau = np.zeros(n + 1)
     X[0] = x0
-    pending = [0.0] * delay_steps
+    pending = [u(X[0])] * delay_steps
     for k in range(n):
         pending.append(u(X[k]))
         tau[k] = pending.pop(0)

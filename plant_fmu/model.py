@@ -74,6 +74,9 @@ class ArmParams:
         unknown = sorted(set(values) - {f.name for f in fields(cls)})
         if unknown:
             raise ValueError(f"unknown plant parameter(s): {', '.join(unknown)}")
+        problem = check_parameters(values)
+        if problem:
+            raise ValueError(problem)
         return cls(**{k: float(v) for k, v in values.items()})
 
 

@@ -1,0 +1,348 @@
+"""PDC design (controller_fmu.design / lmi / verify), re-checked here with numpy and scipy."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from controller_fmu import lmi
+from controller_fmu.design import (
+    DesignError,
+    InfeasibleError,
+    SolverFailure,
+    load_design,
+    max_alpha,
+    save_design,
+    synthesize,
+)
+from controller_fmu.lmi import PAPER_X0, DesignOptions
+from controller_fmu.tsmodel import Region, build_ts_model
+from controller_fmu.verify import verify_design
+
+C_DELTA = np.array([1.0, -1.0, 0, 0, 0, 0])
+C_OMEGA = np.array([0, 0, 0, 1.0, 0, 0])
+
+
+# --- fixtures --------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def ts16():
+    return build_ts_model(structure="paper16")
+
+
+@pytest.fixture(scope="module")
+def ts4():
+    return build_ts_model(structure="reduced4")
+
+
+@pytest.fixture(scope="module")
+def design16(ts16):
+    return synthesize(ts16, DesignOptions(), solver="CLARABEL")
+
+
+@pytest.fixture(scope="module")
+def design4(ts4):
+    return synthesize(ts4, DesignOptions())
+
+
+# --- independent checks ----------------------------------------------------------------------
+
+def stability_terms(A, B, K, P, alpha, relaxed=False):
+    """Yield ((i, j), H) for the P-form stability LMIs written out from Tanaka & Wang.
+
+    H_ij = (A_i + B K_j)ᵀP + P(A_i + B K_j) + 2αP. Basic: H_ii and H_ij + H_ji (i < j).
+    Relaxed (Tuan et al.): H_ii and 2/(r−1)·H_ii + H_ij + H_ji for every i ≠ j.
+    """
+    r = len(A)
+
+    def H(i, j):
+        Acl = A[i] + B @ K[j][None, :]
+        return Acl.T @ P + P @ Acl + 2.0 * alpha * P
+
+    for i in range(r):
+        yield (i, i), H(i, i)
+    for i in range(r):
+        for j in range(r):
+            if relaxed and i != j:
+                yield (i, j), 2.0 / (r - 1) * H(i, i) + H(i, j) + H(j, i)
+            elif not relaxed and i < j:
+                yield (i, j), H(i, j) + H(j, i)
+
+
+def normalized_max_eig(H, L):
+    """Largest eigenvalue of L⁻¹ H L⁻ᵀ (congruence with the Cholesky factor P = L Lᵀ)."""
+    Y = sla.solve_triangular(L, H, lower=True)
+    N = sla.solve_triangular(L, Y.T, lower=True)
+    return float(np.linalg.eigvalsh(0.5 * (N + N.T)).max())
+
+
+def check_numpy(ts, P, K, alpha, mu, x0, relaxed=False, region=True):
+    """Re-check a design without controller_fmu.verify; returns (n_stability_lmis, worst)."""
+    P = np.asarray(P)
+    assert np.allclose(P, P.T, rtol=1e-12, atol=0)
+    assert np.linalg.eigvalsh(P).min() > 0
+    L = np.linalg.cholesky(P)
+    n, worst = 0, -np.inf
+    for (_i, _j), H in stability_terms(ts.A, ts.B, K, P, alpha, relaxed):
+        lam = normalized_max_eig(H, L)
+        worst = max(worst, lam)
+        # the generalized eigenvalues of (H, P) are the same numbers
+        if n % 17 == 0:
+            assert sla.eigh(H, P, eigvals_only=True).max() == pytest.approx(lam, rel=1e-6, abs=1e-9)
+        n += 1
+    assert worst < 0, worst
+    x0 = np.asarray(x0)
+    assert x0 @ P @ x0 <= 1.0
+    if mu is not None:
+        for Kj in K:
+            assert math.sqrt(Kj @ np.linalg.solve(P, Kj)) <= mu
+    if region:
+        assert math.sqrt(C_DELTA @ np.linalg.solve(P, C_DELTA)) <= ts.region.delta_max
+        assert math.sqrt(C_OMEGA @ np.linalg.solve(P, C_OMEGA)) <= ts.region.omega_max
+    return n, worst
+
+
+def vertex_eigs(ts, K):
+    return [np.linalg.eigvals(A + ts.B @ Kj[None, :]) for A, Kj in zip(ts.A, K, strict=True)]
+
+
+# --- default designs -------------------------------------------------------------------------
+
+def test_default_design_paper16(ts16, design16):
+    d = design16
+    assert d.solver == "CLARABEL"
+    assert d.verification.verified, d.verification.failures
+    assert d.K.shape == (16, 6) and d.P.shape == (6, 6)
+    assert d.options.alpha == pytest.approx(3.0, rel=1e-12)
+    assert d.options.mu == 10.0
+    assert d.options.x0 == PAPER_X0
+    assert PAPER_X0[2] == pytest.approx(math.radians(2.0)) and PAPER_X0[:2] == (0.0, 0.0)
+    n, worst = check_numpy(ts16, d.P, d.K, 3.0, 10.0, PAPER_X0)
+    assert n == 16 + math.comb(16, 2) == 136
+    assert len(lmi.pair_terms(16, relaxed=False)) == 136
+    # verify_design's count: P > 0, 136 stability, x0 in the ellipsoid, 16 input bounds, 2 slabs
+    assert d.verification.n_lmis == 1 + 136 + 1 + 16 + 2
+    # and verify_design's number is the same eigenvalue as the independent one
+    assert d.verification.max_eig == pytest.approx(worst, rel=1e-6, abs=1e-9)
+    assert d.verification.max_eig < 0
+
+
+def test_default_design_vertex_decay(ts16, design16):
+    for eigs in vertex_eigs(ts16, design16.K):
+        assert eigs.real.max() < -3.0
+
+
+def test_closed_loop_radius_property(ts16, design16):
+    radius = max(np.abs(e).max() for e in vertex_eigs(ts16, design16.K))
+    assert design16.closed_loop_radius == pytest.approx(radius, rel=1e-9)
+
+
+def test_reduced4_default_design(ts4, design4):
+    d = design4
+    assert d.verification.verified
+    assert d.K.shape == (4, 6)
+    n, _ = check_numpy(ts4, d.P, d.K, 3.0, 10.0, PAPER_X0)
+    assert n == 4 + 6
+    assert d.verification.n_lmis == 1 + 10 + 1 + 4 + 2
+    for eigs in vertex_eigs(ts4, d.K):
+        assert eigs.real.max() < -3.0
+
+
+def test_problem_labels_count(ts4):
+    lp = lmi.build_problem(ts4, DesignOptions(), lmi.default_scaling(ts4, DesignOptions()))
+    assert sum(lab.startswith("stability") for lab in lp.labels) == 4 + 6
+    assert sum(lab.startswith("input bound") for lab in lp.labels) == 4
+    lp = lmi.build_problem(ts4, DesignOptions(relaxed=True), lmi.default_scaling(ts4, DesignOptions()))
+    assert sum(lab.startswith("stability") for lab in lp.labels) == 4 + 12
+
+
+# --- failures --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("structure", ["paper16", "reduced4"])
+def test_infeasible_request(structure, ts16, ts4):
+    ts = ts16 if structure == "paper16" else ts4
+    with pytest.raises(InfeasibleError) as info:
+        synthesize(ts, DesignOptions(alpha=200.0, mu=0.01))
+    msg = str(info.value)
+    assert "infeasible" in msg and "alpha=200" in msg and "mu=0.01" in msg
+    assert "\n" not in msg
+
+
+def test_x0_outside_region():
+    ts = build_ts_model(structure="reduced4", region=Region(delta_max=1.0))
+    x0 = (1.5, 0.0, 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(DesignError) as info:
+        synthesize(ts, DesignOptions(x0=x0))
+    assert not isinstance(info.value, InfeasibleError | SolverFailure)
+    assert "region" in str(info.value)
+    with pytest.raises(DesignError, match="region"):
+        max_alpha(ts, DesignOptions(x0=x0))
+
+
+def test_verify_catches_flipped_gain(ts16, design16):
+    d = design16
+    assert verify_design(ts16, d.options, d.P, d.K).verified
+    K = d.K.copy()
+    K[0] = -K[0]
+    v = verify_design(ts16, d.options, d.P, K)
+    assert not v.verified
+    assert v.failures and any("stability" in f for f in v.failures)
+    assert v.max_eig > 0
+    # the independent check agrees that this design is broken
+    L = np.linalg.cholesky(d.P)
+    A0 = ts16.A[0] + ts16.B @ K[0][None, :]
+    H = A0.T @ d.P + d.P @ A0 + 6.0 * d.P
+    assert normalized_max_eig(H, L) > 0
+
+
+def test_verify_catches_scaled_gains(ts4, design4):
+    v = verify_design(ts4, design4.options, design4.P, 3.0 * design4.K)
+    assert not v.verified and any("input bound" in f for f in v.failures)
+
+
+@pytest.mark.parametrize("kind", ["negated", "indefinite"])
+def test_verify_rejects_non_pd_P(ts4, design4, kind):
+    P = design4.P
+    if kind == "negated":
+        bad = -P
+    else:
+        lam, V = np.linalg.eigh(P)
+        lam[0] = -lam[0]
+        bad = V @ np.diag(lam) @ V.T
+    v = verify_design(ts4, design4.options, bad, design4.K)
+    assert not v.verified
+    assert v.failures
+
+
+# --- options ---------------------------------------------------------------------------------
+
+def test_relaxed_reduced4(ts4):
+    d = synthesize(ts4, DesignOptions(relaxed=True))
+    assert d.verification.verified
+    n, _ = check_numpy(ts4, d.P, d.K, 3.0, 10.0, PAPER_X0, relaxed=True)
+    assert n == 4 + 12
+    assert len(lmi.pair_terms(4, relaxed=True)) == 16
+    assert d.verification.n_lmis == 1 + 16 + 1 + 4 + 2
+
+
+def test_pole_radius_reduced4(ts4, design4):
+    R = 2000.0  # the unconstrained design's vertex poles reach ~1.3e3 1/s
+    d = synthesize(ts4, DesignOptions(pole_radius=R))
+    assert d.verification.verified
+    check_numpy(ts4, d.P, d.K, 3.0, 10.0, PAPER_X0)
+    for eigs in vertex_eigs(ts4, d.K):
+        assert np.abs(eigs).max() < R
+        assert eigs.real.max() < -3.0
+    # the disk LMI, P-form: ‖Lᵀ (A_j + B K_j) L⁻ᵀ‖₂ < R bounds every eigenvalue
+    L = np.linalg.cholesky(d.P)
+    for A, Kj in zip(ts4.A, d.K, strict=True):
+        Acl = A + ts4.B @ Kj[None, :]
+        M = L.T @ Acl @ np.linalg.inv(L.T)
+        assert np.linalg.norm(M, 2) < R
+    assert d.verification.max_pole_norm < R
+
+
+def test_max_alpha_reduced4(ts4):
+    opts = DesignOptions(mu=10.0)
+    d = max_alpha(ts4, opts)
+    a = d.options.alpha
+    assert d.verification.verified
+    assert a >= 3.0
+    check_numpy(ts4, d.P, d.K, a, 10.0, PAPER_X0)
+    for eigs in vertex_eigs(ts4, d.K):
+        assert eigs.real.max() < -a
+    with pytest.raises((InfeasibleError, SolverFailure)):
+        synthesize(ts4, replace(opts, alpha=1.1 * a))
+
+
+# --- JSON ------------------------------------------------------------------------------------
+
+def test_json_round_trip(tmp_path, design16):
+    path = tmp_path / "d.json"
+    save_design(design16, path)
+    back = load_design(path)
+    np.testing.assert_array_equal(back.K, design16.K)
+    np.testing.assert_array_equal(back.P, design16.P)
+    assert back.ts.structure == "paper16"
+    assert back.ts.z_min == design16.ts.z_min and back.ts.z_max == design16.ts.z_max
+    np.testing.assert_array_equal(back.ts.A, design16.ts.A)
+    assert back.options == design16.options
+    assert back.verification.verified
+
+
+def _write(tmp_path, data, name="bad.json"):
+    p = tmp_path / name
+    p.write_text(data if isinstance(data, str) else json.dumps(data))
+    return p
+
+
+def _mutations(design):
+    from controller_fmu.design import design_to_dict
+
+    base = design_to_dict(design)
+
+    def wrong_shape(d):
+        d["gains"] = d["gains"][:-1]
+
+    def ragged(d):
+        d["gains"][0] = d["gains"][0][:5]
+
+    def wrong_P(d):
+        d["P"] = [row[:5] for row in d["P"]]
+
+    def missing_gains(d):
+        del d["gains"]
+
+    def missing_params(d):
+        del d["params"]
+
+    def flipped(d):
+        d["gains"][0] = [-v for v in d["gains"][0]]
+
+    def bad_format(d):
+        d["format"] = "something-else"
+
+    def bad_param(d):
+        d["params"]["J_arm"] = -1.0
+
+    out = {}
+    for f in (wrong_shape, ragged, wrong_P, missing_gains, missing_params, flipped, bad_format, bad_param):
+        d = json.loads(json.dumps(base))
+        f(d)
+        out[f.__name__] = d
+    return out
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["wrong_shape", "ragged", "wrong_P", "missing_gains", "missing_params", "flipped", "bad_format",
+     "bad_param", "invalid_json", "not_an_object", "missing_file"],
+)
+def test_load_design_rejects(tmp_path, design4, case):
+    if case == "invalid_json":
+        path = _write(tmp_path, '{"gains": [1, 2,')
+    elif case == "not_an_object":
+        path = _write(tmp_path, "[1, 2, 3]")
+    elif case == "missing_file":
+        path = tmp_path / "nope.json"
+    else:
+        path = _write(tmp_path, _mutations(design4)[case])
+    with pytest.raises(DesignError) as info:
+        load_design(path)
+    msg = str(info.value)
+    assert "\n" not in msg and msg
+    expected = {
+        "missing_gains": "gains",
+        "missing_params": "params",
+        "flipped": "verification",
+        "invalid_json": "JSON",
+        "missing_file": "not found",
+        "bad_param": "J_arm",
+    }.get(case)
+    if expected:
+        assert expected in msg, msg
