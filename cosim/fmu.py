@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from ctypes import byref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,16 +69,13 @@ class Component:
                                        (category or b"").decode(errors="replace"),
                                        (message or b"").decode(errors="replace")))
 
+        # No fmpy.logging.addLoggerProxy: it keeps one Python logger per process, which would
+        # send every instance's messages to the last one created. Messages arrive unformatted
+        # (printf arguments are not expanded), which is fine for the FMUs we know.
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(logger)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
-        try:  # fmpy's proxy formats the printf-style varargs of the logger
-            from fmpy.logging import addLoggerProxy
-
-            addLoggerProxy(byref(cb))
-        except Exception:  # noqa: BLE001 - without the proxy messages are still delivered unformatted
-            pass
         return cb
 
     # -- calls, each raising FMUError with the FMU's own words on a non-OK status ----------------

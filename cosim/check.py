@@ -1,0 +1,720 @@
+"""Compliance battery for FMI 2.0 co-simulation FMUs: ``python -m cosim check FMU [FMU...]``.
+
+Each FMU goes through a fixed list of checks, from the archive itself up to a
+short simulation, and gets one table row per check: PASS, FAIL or SKIP with a
+short detail. A check that depends on one that did not pass is skipped rather
+than run, so one root cause gives one FAIL and not a cascade of them.
+
+The battery runs in a child Python process that loads the FMU's binary, so a
+binary that crashes or hangs, or a pythonfmu slave whose exception corrupts the
+interpreter, becomes a FAIL row instead of taking the checker down. Python-level
+failures (a slave raising, an FMI call returning a non-OK status) are FAIL rows too.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import struct
+import tempfile
+import zipfile
+import zlib
+from collections.abc import Callable, Sequence
+from contextlib import contextmanager
+from ctypes import byref
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree
+
+import fmpy
+import numpy as np
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2False,
+    fmi2Fatal,
+    fmi2OK,
+    fmi2True,
+)
+from fmpy.model_description import ModelDescription
+from fmpy.validation import validate_fmu
+
+PASS = "PASS"
+FAIL = "FAIL"
+SKIP = "SKIP"
+
+#: Communication step used when the FMU's DefaultExperiment gives none (s).
+DEFAULT_STEP_SIZE = 1e-3
+#: doStep calls in the first run of the lifecycle check.
+LIFECYCLE_STEPS = 3
+#: doStep calls between getting and setting a state in the round-trip check.
+STATE_STEPS = 5
+#: Longest simulated time of the short run (s): enough to exercise stepping, cheap for any FMU.
+SHORT_RUN_MAX_TIME = 0.1
+#: Refuse archives that would unpack to more than this (bytes): a zip bomb would fill the disk.
+MAX_UNCOMPRESSED_BYTES = 2 * 1024**3
+#: Names listed in one detail line before "and N more".
+MAX_LISTED = 5
+#: FMU log messages at or above this status (warning) are quoted when a check fails.
+_LOG_WARNING = 1
+_STATUS_LABELS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+#: Slaves left behind after fmi2Fatal. They may not be freed, yet their C side keeps
+#: a pointer to the logger callbacks: holding the Python objects for the life of the
+#: process stops those pointers from dangling if the FMU ever logs again.
+_ABANDONED: list[FMU2Slave] = []
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """Outcome of one check on one FMU.
+
+    Attributes
+    ----------
+    name : str
+        Check name, e.g. ``"zip"`` or ``"lifecycle"``.
+    status : str
+        ``"PASS"``, ``"FAIL"`` or ``"SKIP"``.
+    detail : str
+        Short explanation; may hold several lines (one problem a line).
+    """
+
+    name: str
+    status: str
+    detail: str = ""
+
+
+class _StatusError(Exception):
+    """An FMI call returned a status other than fmi2OK that fmpy let through (a warning)."""
+
+
+@dataclass
+class _Context:
+    """What earlier checks found out about one FMU, for the later ones."""
+
+    path: Path
+    workdir: Path
+    md: ModelDescription | None = None
+    names: list[str] = field(default_factory=list)
+    _unzipped: dict[str, Path] = field(default_factory=dict)
+
+    def unzipped(self, purpose: str) -> Path:
+        """Extract the FMU once per ``purpose``; only reached after the zip check passed.
+
+        Separate copies give each run its own binary path, so the dynamic loader
+        hands out a fresh library instead of reusing one an earlier run loaded.
+        """
+        if purpose not in self._unzipped:
+            target = self.workdir / purpose
+            self._unzipped[purpose] = Path(fmpy.extract(str(self.path), unzipdir=str(target)))
+        return self._unzipped[purpose]
+
+
+Outcome = tuple[str, str]
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _plural(n: int, word: str) -> str:
+    """``1 variable``, ``3 variables``."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def _listing(items: Sequence[str]) -> str:
+    """``a, b, c`` with at most MAX_LISTED items, so a detail stays one readable line."""
+    shown = ", ".join(items[:MAX_LISTED])
+    more = len(items) - MAX_LISTED
+    return shown + (f" and {more} more" if more > 0 else "")
+
+
+def _unsafe_reason(name: str) -> str | None:
+    """Why a zip member name could escape the extraction directory, or None if it is safe.
+
+    Parameters
+    ----------
+    name : str
+        The member name exactly as stored in the archive (``ZipInfo.orig_filename``).
+    """
+    if not name:
+        return "empty name"
+    if "\x00" in name:
+        return "NUL byte"
+    # Windows treats a backslash as a separator, so "..\\x" climbs there even if not here.
+    if "\\" in name:
+        return "backslash"
+    if name.startswith("/"):
+        return "absolute path"
+    if re.match(r"[A-Za-z]:", name) or ":" in name:
+        return "drive letter or colon"
+    if ".." in name.split("/"):
+        return "'..' component"
+    return None
+
+
+def _float_or(text: Any, default: float | None) -> float | None:
+    """A DefaultExperiment attribute (fmpy keeps them as strings) as float, or ``default``."""
+    try:
+        return float(text) if text is not None else default
+    except (TypeError, ValueError):
+        return default
+
+
+def _experiment(md: ModelDescription) -> tuple[float, float, float | None]:
+    """``(startTime, stepSize, stopTime)`` from the DefaultExperiment, with this module's defaults."""
+    ex = md.defaultExperiment
+    start = _float_or(ex.startTime if ex else None, 0.0)
+    step = _float_or(ex.stepSize if ex else None, None)
+    stop = _float_or(ex.stopTime if ex else None, None)
+    if step is None or not step > 0:
+        step = DEFAULT_STEP_SIZE
+    return start, step, stop
+
+
+def _real_outputs(md: ModelDescription) -> list[Any]:
+    """Real outputs, or all Real variables when there is no Real output, for comparing runs."""
+    reals = [v for v in md.modelVariables if v.type == "Real"]
+    outputs = [v for v in reals if v.causality == "output"]
+    return outputs or reals
+
+
+class _MessageLog:
+    """FMU logger callback that collects messages instead of printing them into the table."""
+
+    def __init__(self) -> None:
+        self.messages: list[tuple[int, str]] = []
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self.log)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+        try:
+            # The proxy expands printf-style arguments before the message reaches Python.
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(byref(self.callbacks))
+        except Exception:  # broad on purpose: without the proxy messages just stay unformatted
+            pass
+
+    def log(self, component: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+        """Record one message (signature of fmi2CallbackLogger, also fmpy's ``logger=``)."""
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        self.messages.append((status, text))
+
+    def worst(self) -> str:
+        """The last warning-or-worse message as ``"; FMU <status>: <last line>"``, or ``""``."""
+        for status, text in reversed(self.messages):
+            if status >= _LOG_WARNING:
+                lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+                # A Python traceback ends with the useful line.
+                label = _STATUS_LABELS[status] if status < len(_STATUS_LABELS) else str(status)
+                return f"; FMU {label}: {lines[-1].strip() if lines else ''}"
+        return ""
+
+
+def _call_failure(error: Exception, log: _MessageLog) -> str:
+    """The failed call and, when the FMU logged why, its reason: one detail line."""
+    return str(error).rstrip(".") + log.worst()
+
+
+def _ok(function: str, status: int) -> None:
+    """Insist on fmi2OK: fmpy raises for discard and worse but lets warnings through."""
+    if status != fmi2OK:
+        label = _STATUS_LABELS[status] if 0 <= status < len(_STATUS_LABELS) else str(status)
+        raise _StatusError(f"{function} returned fmi2{label}")
+
+
+@contextmanager
+def _slave(ctx: _Context, log: _MessageLog, purpose: str):
+    """An instantiated FMU2Slave, freed on exit.
+
+    freeInstance is part of what is checked, so an error in it propagates on a
+    normal exit; after another error it is attempted quietly -- except after
+    fmi2Fatal, where the FMI standard allows no further call at all.
+    """
+    md = ctx.md
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(ctx.unzipped(purpose)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=f"check_{purpose}")
+    try:
+        fmu.instantiate(callbacks=log.callbacks, loggingOn=True)
+    except Exception:
+        fmu.freeLibrary()
+        raise
+    try:
+        yield fmu
+    except FMICallException as e:
+        if e.status == fmi2Fatal:
+            _ABANDONED.append(fmu)
+        else:
+            _free_quietly(fmu)
+        raise
+    except BaseException:
+        _free_quietly(fmu)
+        raise
+    else:
+        fmu.freeInstance()
+
+
+def _free_quietly(fmu: FMU2Slave) -> None:
+    """Free an instance during error handling, where a second error would hide the first."""
+    try:
+        fmu.freeInstance()
+    except Exception:  # broad on purpose: the original error is the one to report
+        pass
+
+
+def _initialize(fmu: FMU2Slave, start: float) -> None:
+    """setupExperiment + enter/exitInitializationMode, each required to return fmi2OK."""
+    _ok("fmi2SetupExperiment", fmu.setupExperiment(startTime=start))
+    _ok("fmi2EnterInitializationMode", fmu.enterInitializationMode())
+    _ok("fmi2ExitInitializationMode", fmu.exitInitializationMode())
+
+
+def _steps(fmu: FMU2Slave, t0: float, h: float, n: int, state_may_be_set: bool = False) -> float:
+    """``n`` doSteps of ``h`` from ``t0``; returns the end time.
+
+    The FMI call is made directly because fmpy's ``doStep`` drops the status,
+    and a warning has to be seen. Times are ``t0 + k*h`` rather than a running
+    sum so that two runs from the same state ask for exactly the same points.
+    """
+    flag = fmi2False if state_may_be_set else fmi2True
+    for k in range(n):
+        _ok("fmi2DoStep", fmu.fmi2DoStep(fmu.component, t0 + k * h, h, flag))
+    return t0 + n * h
+
+
+def _bits(values: Sequence[float]) -> bytes:
+    """IEEE-754 bytes of the values: equality here is bit for bit, NaN payloads included."""
+    return struct.pack(f"<{len(values)}d", *values)
+
+
+def _first_difference(names: Sequence[str], a: Sequence[float], b: Sequence[float]) -> str:
+    """``name: expected x, got y`` for the first value that differs, for the FAIL detail."""
+    for name, x, y in zip(names, a, b, strict=True):
+        if _bits([x]) != _bits([y]):
+            return f"{name}: expected {x!r}, got {y!r}"
+    return "no difference"
+
+
+# --------------------------------------------------------------------------- the checks
+
+
+def _check_zip(ctx: _Context) -> Outcome:
+    """The file exists, is a sound zip archive and no member path can escape on extraction."""
+    path = ctx.path
+    if not path.exists():
+        return FAIL, f"no such file: {path}"
+    if not path.is_file():
+        return FAIL, f"not a file: {path}"
+    if not zipfile.is_zipfile(path):
+        return FAIL, "not a zip archive (corrupt, truncated or another format)"
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+            # Decided on the stored names, before anything is extracted.
+            unsafe = [f"{i.orig_filename!r} ({why})" for i in infos
+                      if (why := _unsafe_reason(i.orig_filename))]
+            if unsafe:
+                return FAIL, f"unsafe member path{'s' if len(unsafe) > 1 else ''}: {_listing(unsafe)}"
+            size = sum(i.file_size for i in infos)
+            if size > MAX_UNCOMPRESSED_BYTES:
+                limit = MAX_UNCOMPRESSED_BYTES / 1024**3
+                return FAIL, f"would unpack to {size / 1024**3:.1f} GiB (limit {limit:g} GiB)"
+            bad = zf.testzip()
+            ctx.names = zf.namelist()
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError) as e:
+        return FAIL, f"corrupt zip archive: {e}"
+    if bad is not None:
+        return FAIL, f"corrupt member {bad!r} (CRC mismatch)"
+    return PASS, f"{_plural(len(infos), 'member')}, all paths safe, CRCs OK"
+
+
+def _check_model_description(ctx: _Context) -> Outcome:
+    """modelDescription.xml is present, parses, says FMI 2.0 and declares CoSimulation."""
+    if "modelDescription.xml" not in ctx.names:
+        return FAIL, "no modelDescription.xml at the top of the archive"
+    with zipfile.ZipFile(ctx.path) as zf:
+        xml = zf.read("modelDescription.xml")
+    # Read the version ourselves first: fmpy's reader may choke on an FMI 1.0 or 3.0
+    # file in ways that would hide the one thing worth saying, the version.
+    try:
+        root = ElementTree.fromstring(xml)
+    except ElementTree.ParseError as e:
+        return FAIL, f"modelDescription.xml does not parse: {e}"
+    if root.tag != "fmiModelDescription":
+        return FAIL, f"root element is <{root.tag}>, not <fmiModelDescription>"
+    version = root.get("fmiVersion")
+    if version is None:
+        return FAIL, "no fmiVersion attribute"
+    if version != "2.0":
+        return FAIL, f"FMI version {version} is not supported (need 2.0)"
+    try:
+        # An open file, not the name: fmpy would parse a zip named "*.xml" as bare XML.
+        with ctx.path.open("rb") as f:
+            md = fmpy.read_model_description(f, validate=False)
+    except Exception as e:  # broad on purpose: fmpy raises bare Exception and KeyError alike
+        return FAIL, f"fmpy cannot read modelDescription.xml: {type(e).__name__}: {e}"
+    if md.coSimulation is None:
+        kind = "Model Exchange only" if md.modelExchange is not None else "no CoSimulation element"
+        return FAIL, f"not a co-simulation FMU ({kind})"
+    ctx.md = md
+    return PASS, f"{md.modelName}: FMI 2.0 co-simulation, {_plural(len(md.modelVariables), 'variable')}"
+
+
+def _check_schema(ctx: _Context) -> Outcome:
+    """fmpy's validation: XML schema, variable names, start values, ModelStructure."""
+    problems = validate_fmu(str(ctx.path))
+    if problems:
+        shown = problems[:10]
+        more = [f"... and {len(problems) - len(shown)} more"] if len(problems) > len(shown) else []
+        return FAIL, "\n".join([f"{_plural(len(problems), 'problem')}:", *shown, *more])
+    return PASS, "fmpy.validation: no problems"
+
+
+def _check_units(ctx: _Context) -> Outcome:
+    """Every Real has a unit (its own or its declaredType's) and every unit used is defined."""
+    md = ctx.md
+    defined = {u.name: {d.name for d in u.displayUnits} for u in md.unitDefinitions}
+    missing: list[str] = []
+    undefined: dict[str, list[str]] = {}
+    bad_display: list[str] = []
+    reals = [v for v in md.modelVariables if v.type == "Real"]
+    for v in reals:
+        declared = v.declaredType
+        unit = v.unit or (declared.unit if declared is not None else None)
+        display = v.displayUnit or (declared.displayUnit if declared is not None else None)
+        if unit is None:
+            missing.append(v.name)
+        elif unit not in defined:
+            undefined.setdefault(unit, []).append(v.name)
+        elif display is not None and display not in defined[unit]:
+            bad_display.append(f"{display!r} ({v.name})")
+    # A type's unit counts as used even if no variable refers to the type.
+    for t in md.typeDefinitions:
+        if t.unit is not None and t.unit not in defined:
+            undefined.setdefault(t.unit, []).append(f"type {t.name}")
+    problems = []
+    if missing:
+        problems.append(f"no unit on {_plural(len(missing), 'Real variable')}: {_listing(missing)}")
+    if undefined:
+        problems.append("not in UnitDefinitions: "
+                        + _listing([f"{u!r} ({_listing(users)})" for u, users in undefined.items()]))
+    if bad_display:
+        problems.append(f"undefined display units: {_listing(bad_display)}")
+    if problems:
+        return FAIL, "\n".join(problems)
+    if not reals:
+        return PASS, "no Real variables"
+    used = sorted({v.unit or v.declaredType.unit for v in reals})
+    return PASS, f"{_plural(len(reals), 'Real variable')}, units {_listing(used)}"
+
+
+def _check_binary(ctx: _Context) -> Outcome:
+    """The archive holds ``binaries/<platform>/<modelIdentifier><ext>`` for this machine."""
+    identifier = ctx.md.coSimulation.modelIdentifier
+    if not identifier:
+        return FAIL, "CoSimulation has no modelIdentifier"
+    wanted = f"binaries/{fmpy.platform}/{identifier}{fmpy.sharedLibraryExtension}"
+    if wanted in ctx.names:
+        return PASS, wanted
+    platforms = sorted({n.split("/")[1] for n in ctx.names
+                        if n.startswith("binaries/") and n.count("/") >= 2})
+    have = f"binaries for {_listing(platforms)}" if platforms else "no binaries at all"
+    return FAIL, f"no {wanted} ({have})"
+
+
+def _check_lifecycle(ctx: _Context) -> Outcome:
+    """instantiate, initialize, step, reset, initialize, step, terminate, freeInstance: all fmi2OK."""
+    start, h, _ = _experiment(ctx.md)
+    log = _MessageLog()
+    try:
+        with _slave(ctx, log, "lifecycle") as fmu:
+            _initialize(fmu, start)
+            _steps(fmu, start, h, LIFECYCLE_STEPS)
+            _ok("fmi2Reset", fmu.reset())
+            _initialize(fmu, start)
+            _steps(fmu, start, h, 1)
+            _ok("fmi2Terminate", fmu.terminate())
+    except (FMICallException, _StatusError) as e:
+        return FAIL, _call_failure(e, log)
+    return PASS, f"{LIFECYCLE_STEPS} steps of {h:g} s, reset, re-initialized, stepped, terminated, freed"
+
+
+def _read(fmu: FMU2Slave, refs: Sequence[int]) -> list[float]:
+    """getReal of ``refs`` (none is allowed: some FMUs have no Real variable at all)."""
+    return fmu.getReal(list(refs)) if refs else []
+
+
+def _replay(fmu: FMU2Slave, state: Any, t: float, h: float, refs: Sequence[int]) -> list[float]:
+    """Set ``state`` (saved at time ``t``), take STATE_STEPS steps and read ``refs``."""
+    fmu.setFMUstate(state)
+    _steps(fmu, t, h, STATE_STEPS, state_may_be_set=True)
+    return _read(fmu, refs)
+
+
+def _state_mismatch(fmu: FMU2Slave, serialize: bool, start: float, h: float,
+                    variables: Sequence[Any]) -> str | None:
+    """Run the round trips on an initialized slave; describe the first mismatch, or None.
+
+    Both saved states are freed whatever happens, as the FMI standard requires.
+    """
+    names = [v.name for v in variables]
+    refs = [v.valueReference for v in variables]
+    # Leave the initial point first, so the saved state is not just the start values.
+    t_saved = _steps(fmu, start, h, 2, state_may_be_set=True)
+    state = fmu.getFMUstate()
+    try:
+        _steps(fmu, t_saved, h, STATE_STEPS, state_may_be_set=True)
+        reference = _read(fmu, refs)
+        again = _replay(fmu, state, t_saved, h, refs)
+        if _bits(again) != _bits(reference):
+            return f"after set state: {_first_difference(names, reference, again)}"
+        if not serialize:
+            return None
+        copy = fmu.deSerializeFMUstate(fmu.serializeFMUstate(state))
+        try:
+            again = _replay(fmu, copy, t_saved, h, refs)
+        finally:
+            fmu.freeFMUstate(copy)
+        if _bits(again) != _bits(reference):
+            return f"after (de)serialize: {_first_difference(names, reference, again)}"
+        return None
+    finally:
+        fmu.freeFMUstate(state)
+
+
+def _check_state(ctx: _Context) -> Outcome:
+    """get state, step, set state, step again: same outputs bit for bit; also via serialization."""
+    cs = ctx.md.coSimulation
+    if not cs.canGetAndSetFMUstate:
+        return SKIP, 'canGetAndSetFMUstate is not "true"'
+    start, h, _ = _experiment(ctx.md)
+    variables = _real_outputs(ctx.md)
+    log = _MessageLog()
+    try:
+        with _slave(ctx, log, "state") as fmu:
+            _initialize(fmu, start)
+            mismatch = _state_mismatch(fmu, cs.canSerializeFMUstate, start, h, variables)
+            _ok("fmi2Terminate", fmu.terminate())
+    except (FMICallException, _StatusError) as e:
+        return FAIL, _call_failure(e, log)
+    if mismatch:
+        return FAIL, mismatch
+    how = "get/set and serialize/deserialize" if cs.canSerializeFMUstate else "get/set (no serialization)"
+    return PASS, f"{how}: {_plural(len(variables), 'Real value')} equal bit for bit after {STATE_STEPS} steps"
+
+
+def _check_short_run(ctx: _Context) -> Outcome:
+    """fmpy.simulate_fmu with default inputs for at most SHORT_RUN_MAX_TIME: finite Real outputs."""
+    start, _, stop = _experiment(ctx.md)
+    # The brief's min(stopTime or 1, 0.1), measured from startTime so a late start still runs forward.
+    span = stop - start if stop is not None and stop > start else 1.0
+    stop_time = start + min(span, SHORT_RUN_MAX_TIME)
+    log = _MessageLog()
+    # Our own, already vetted extraction: fmpy leaves its temporary copy behind when a run raises.
+    try:
+        result = fmpy.simulate_fmu(str(ctx.unzipped("short-run")), validate=True, fmi_type="CoSimulation",
+                                   start_time=start, stop_time=stop_time, logger=log.log,
+                                   debug_logging=True)
+    except FMICallException as e:
+        return FAIL, _call_failure(e, log)
+    outputs = [v.name for v in ctx.md.modelVariables if v.type == "Real" and v.causality == "output"]
+    if len(result) == 0:
+        return FAIL, "simulate_fmu returned no samples"
+    bad = [n for n in outputs if n in result.dtype.names and not np.all(np.isfinite(result[n]))]
+    absent = [n for n in outputs if n not in result.dtype.names]
+    if bad:
+        return FAIL, f"non-finite values in {_listing(bad)}"
+    if absent:
+        return FAIL, f"outputs missing from the result: {_listing(absent)}"
+    return PASS, f"{_plural(len(result), 'sample')} to t = {result['time'][-1]:g} s, " \
+                 f"{_plural(len(outputs), 'Real output')} finite"
+
+
+#: (name, check, names of the checks it needs to have passed), in running order.
+CHECKS: tuple[tuple[str, Callable[[_Context], Outcome], tuple[str, ...]], ...] = (
+    ("zip", _check_zip, ()),
+    ("modelDescription", _check_model_description, ("zip",)),
+    ("schema", _check_schema, ("modelDescription",)),
+    ("units", _check_units, ("modelDescription",)),
+    ("binary", _check_binary, ("modelDescription",)),
+    ("lifecycle", _check_lifecycle, ("binary",)),
+    ("state", _check_state, ("lifecycle",)),
+    # Needs schema because simulate_fmu(validate=True) refuses what validation rejects,
+    # and lifecycle because it drives the same calls: a FAIL there would just repeat.
+    ("short run", _check_short_run, ("schema", "lifecycle")),
+)
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def _run_one(name: str, check: Callable[[_Context], Outcome], ctx: _Context) -> CheckResult:
+    """Run one check; any exception, from the checker or the FMU's code, is that check's FAIL."""
+    cwd = os.getcwd()
+    try:
+        status, detail = check(ctx)
+    except Exception as e:  # broad on purpose: one broken FMU must still give a full table
+        # The last line: for a relayed Python traceback that is the error itself.
+        lines = str(e).strip().splitlines()
+        status, detail = FAIL, type(e).__name__ + (f": {lines[-1]}" if lines else "")
+    finally:
+        # fmpy chdirs into binaries/<platform> to load a library and, if loading raises,
+        # stays there: relative paths of the next FMU would then point elsewhere.
+        os.chdir(cwd)
+    return CheckResult(name, status, detail)
+
+
+def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0) -> list[CheckResult]:
+    """Run the whole battery on one FMU.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The ``.fmu`` file. A missing or unreadable file is a FAIL of the zip
+        check, not an exception.
+    isolate : bool, optional
+        Run the battery in a child Python process (default). The FMU's binary is
+        loaded there, so a crash, a hang or a corrupted interpreter (pythonfmu's
+        exception path can corrupt a Python host) becomes a FAIL row here.
+    timeout_s : float, optional
+        Time allowed to the child process.
+
+    Returns
+    -------
+    list of CheckResult
+        One result per entry of :data:`CHECKS`, in order. A check whose
+        prerequisite did not pass is ``SKIP`` with the reason in its detail.
+    """
+    if isolate:
+        return _run_isolated(Path(path), timeout_s)
+    return _run_battery(Path(path))
+
+
+def _run_isolated(path: Path, timeout_s: float) -> list[CheckResult]:
+    import json
+    import subprocess
+    import sys
+
+    try:
+        proc = subprocess.run([sys.executable, "-m", "cosim.check", str(path)], capture_output=True, text=True,
+                              timeout=timeout_s)
+        out, code = proc.stdout, proc.returncode
+        why = f"the FMU crashed the checking process ({_exit_text(code)})"
+    except subprocess.TimeoutExpired as e:
+        out, code = (e.stdout.decode() if isinstance(e.stdout, bytes) else e.stdout) or "", None
+        why = f"the FMU hung: no answer within {timeout_s:g} s"
+    results = [CheckResult(**json.loads(line)) for line in out.splitlines() if line.startswith("{")]
+    if code == 0 and len(results) == len(CHECKS):
+        return results
+    names = [name for name, _, _ in CHECKS]
+    crashed = names[len(results)]
+    results.append(CheckResult(crashed, FAIL, why))
+    results += [CheckResult(n, SKIP, f"needs a passing {crashed} check") for n in names[len(results):]]
+    return results
+
+
+def _exit_text(code: int) -> str:
+    import signal
+
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"exit status {code}"
+
+
+def _run_battery(path: Path, report: Callable[[CheckResult], None] | None = None) -> list[CheckResult]:
+    """The battery in this process; ``report`` is called with each result as it is known."""
+    results: list[CheckResult] = []
+    # Check name -> the check whose failure stops everything that needs it.
+    blocked_by: dict[str, str] = {}
+    with tempfile.TemporaryDirectory(prefix="cosim-check-", ignore_cleanup_errors=True) as tmp:
+        ctx = _Context(path=Path(path), workdir=Path(tmp))
+        for name, check, needs in CHECKS:
+            root = next((blocked_by[n] for n in needs if n in blocked_by), None)
+            if root is not None:
+                result = CheckResult(name, SKIP, f"needs a passing {root} check")
+                blocked_by[name] = root
+            else:
+                result = _run_one(name, check, ctx)
+                if result.status != PASS:
+                    blocked_by[name] = name
+            results.append(result)
+            if report:
+                report(result)
+    return results
+
+
+def format_table(path: str | Path, results: Sequence[CheckResult], failures_only: bool = False) -> str:
+    """Render the results for one FMU as a plain-text table with a summary line.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The FMU, named in the heading.
+    results : sequence of CheckResult
+        As returned by :func:`run_checks`.
+    failures_only : bool, optional
+        List only the FAIL rows (the heading and summary are always there).
+
+    Returns
+    -------
+    str
+        The table, without a trailing newline. Multi-line details continue on
+        following lines under the detail column.
+    """
+    rows = [r for r in results if r.status == FAIL] if failures_only else list(results)
+    width = max([len("check"), *(len(r.name) for r in results)])
+    lines = [f"== {path}"]
+    if rows:
+        lines.append(f"{'check':<{width}} | result | detail")
+        lines.append(f"{'-' * width}-+--------+-{'-' * 40}")
+    for r in rows:
+        first, *rest = r.detail.splitlines() or [""]
+        lines.append(f"{r.name:<{width}} | {r.status:<6} | {first}")
+        lines.extend(f"{'':<{width}} | {'':<6} |   {more}" for more in rest)
+    counts = {s: sum(r.status == s for r in results) for s in (PASS, FAIL, SKIP)}
+    verdict = "FAIL" if counts[FAIL] else "OK"
+    lines.append(f"{verdict}: {counts[PASS]} passed, {counts[FAIL]} failed, {counts[SKIP]} skipped")
+    return "\n".join(lines)
+
+
+def cmd_check(args: Any) -> int:
+    """``python -m cosim check``: print a table per FMU.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``fmus`` (list of paths) and optionally ``quiet`` (only FAIL rows).
+
+    Returns
+    -------
+    int
+        0 when no check failed for any FMU, 1 otherwise.
+    """
+    quiet = bool(getattr(args, "quiet", False))
+    failed = False
+    for i, path in enumerate(args.fmus):
+        results = run_checks(path)
+        failed = failed or any(r.status == FAIL for r in results)
+        print(("\n" if i else "") + format_table(path, results, failures_only=quiet), flush=True)
+    return 1 if failed else 0
+
+
+__all__ = ["CHECKS", "CheckResult", "cmd_check", "format_table", "run_checks"]
+
+
+if __name__ == "__main__":  # the child process of run_checks: one JSON line per result
+    import json
+    import sys
+    from dataclasses import asdict
+
+    _run_battery(Path(sys.argv[1]), report=lambda r: print(json.dumps(asdict(r)), flush=True))
+    sys.stdout.flush()
+    os._exit(0)  # skip interpreter teardown: a broken FMU may have corrupted it

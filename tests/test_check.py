@@ -1,0 +1,522 @@
+"""Tests of ``python -m cosim check``: the FMU compliance battery in cosim/check.py.
+
+The FMUs are built here with pythonfmu (once per module) or written as bare zips,
+so the tests do not depend on the project's own FMUs.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import textwrap
+import zipfile
+from argparse import Namespace
+from collections.abc import Callable
+from pathlib import Path
+from xml.etree import ElementTree
+
+import fmpy
+import pytest
+
+from cosim.check import CHECKS, FAIL, PASS, SKIP, CheckResult, cmd_check, format_table, run_checks
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECK_NAMES = [name for name, _, _ in CHECKS]
+
+# Module names are unique to this file: pythonfmu imports the slave script by name
+# into the host interpreter, so a clash with another test's slave would mix them up.
+PROBE_SLAVE = '''
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+
+class ChkProbe(Fmi2Slave):
+    """x' = gain * u, integrated with explicit Euler: its whole state is in registered variables."""
+
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=0.01)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 1.0
+        self.gain = 2.0
+        self.x = 0.0
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+        self.register_variable(Real("gain", causality=Fmi2Causality.parameter,
+                                    variability=Fmi2Variability.tunable))
+        self.register_variable(Real("x", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        self.x += self.gain * self.u * step_size
+        return True
+'''
+
+# Keeps a counter outside the registered variables, which pythonfmu's state
+# handling does not save: the state round trip must catch that.
+LEAKY_SLAVE = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class ChkLeaky(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._hidden_steps = 0
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        self._hidden_steps += 1
+        self.y = float(self._hidden_steps)
+        return True
+'''
+
+# Get/set is right, but deserialization loses the value: only the serialized round trip sees it.
+BAD_SERIALIZE_SLAVE = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class ChkBadSer(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        self.y += 1.0
+        return True
+
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        return {"y": -1.0}
+'''
+
+CRASH_SLAVE = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class ChkCrash(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        raise RuntimeError("chk probe exploded")
+'''
+
+SEGFAULT_SLAVE = '''
+import ctypes
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class ChkSegv(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        ctypes.string_at(0)  # a real crash of the process, not a Python exception
+        return True
+'''
+
+MD_FMI1 = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="1.0" modelName="m" modelIdentifier="m" guid="{0}"
+    numberOfContinuousStates="0" numberOfEventIndicators="0">
+  <ModelVariables/>
+</fmiModelDescription>
+"""
+
+MD_FMI3 = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="m" instantiationToken="{0}">
+  <CoSimulation modelIdentifier="m"/>
+  <ModelVariables/>
+  <ModelStructure/>
+</fmiModelDescription>
+"""
+
+MD_CS_MINIMAL = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="m" guid="{0}">
+  <CoSimulation modelIdentifier="m"/>
+  <UnitDefinitions><Unit name="s"><BaseUnit s="1"/></Unit></UnitDefinitions>
+  <ModelVariables>
+    <ScalarVariable name="p" valueReference="0" causality="parameter" variability="fixed">
+      <Real start="1" unit="s"/>
+    </ScalarVariable>
+  </ModelVariables>
+  <ModelStructure/>
+</fmiModelDescription>
+"""
+
+MD_ME_ONLY = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="m" guid="{0}">
+  <ModelExchange modelIdentifier="m"/>
+  <ModelVariables>
+    <ScalarVariable name="x" valueReference="0" causality="local"><Real/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure/>
+</fmiModelDescription>
+"""
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def statuses(results: list[CheckResult]) -> dict[str, str]:
+    """Check name -> status."""
+    return {r.name: r.status for r in results}
+
+
+def detail(results: list[CheckResult], name: str) -> str:
+    """The detail of one named check."""
+    return next(r.detail for r in results if r.name == name)
+
+
+def write_zip(path: Path, members: dict[str, bytes | str]) -> Path:
+    """A zip with the given member names and contents, names stored exactly as given."""
+    with zipfile.ZipFile(path, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(zipfile.ZipInfo(name), data)
+    return path
+
+
+def rewrite_fmu(src: Path, dest: Path, edit_xml: Callable[[ElementTree.Element], None] | None = None,
+                keep: Callable[[str], bool] = lambda name: True) -> Path:
+    """Copy an FMU, editing its modelDescription.xml in place and dropping members ``keep`` rejects."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w") as zout:
+        for info in zin.infolist():
+            if info.filename == "modelDescription.xml" or not keep(info.filename):
+                continue
+            zout.writestr(info, zin.read(info))
+        root = ElementTree.fromstring(zin.read("modelDescription.xml"))
+        if edit_xml is not None:
+            edit_xml(root)
+        xml = ElementTree.tostring(root, encoding="UTF-8", xml_declaration=True)
+        zout.writestr("modelDescription.xml", xml)
+    return dest
+
+
+def complete_model_description(root: ElementTree.Element) -> None:
+    """Add what pythonfmu leaves out: units on every Real and the InitialUnknowns.
+
+    UnitDefinitions go right after CoSimulation, the FMI 2.0 schema's order being
+    CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, DefaultExperiment, ...
+    """
+    units = ElementTree.Element("UnitDefinitions")
+    ElementTree.SubElement(ElementTree.SubElement(units, "Unit", name="m"), "BaseUnit", m="1")
+    cs_index = list(root).index(root.find("CoSimulation"))
+    root.insert(cs_index + 1, units)
+    for real in root.iter("Real"):
+        real.set("unit", "m")
+    # fmpy wants every output whose initial is not "exact" (pythonfmu writes none,
+    # so "calculated") among the InitialUnknowns.
+    structure = root.find("ModelStructure")
+    initial = ElementTree.SubElement(structure, "InitialUnknowns")
+    for index, sv in enumerate(root.find("ModelVariables"), start=1):
+        if sv.get("causality") == "output" and sv.get("initial", "calculated") != "exact":
+            ElementTree.SubElement(initial, "Unknown", index=str(index))
+
+
+def build(script_dir: Path, module: str, source: str, **options: bool) -> Path:
+    """Build a pythonfmu FMU from ``source`` saved as ``<module>.py``."""
+    from pythonfmu.builder import FmuBuilder
+
+    script = script_dir / f"{module}.py"
+    script.write_text(textwrap.dedent(source))
+    return Path(FmuBuilder.build_FMU(script, dest=script_dir, **options))
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> dict[str, Path]:
+    """The pythonfmu FMUs, built once: plain and completed probe, and slaves broken in one way each."""
+    d = tmp_path_factory.mktemp("check_fmus")
+    state = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+    plain = build(d, "chk_probe_slave", PROBE_SLAVE, **state)
+    return {
+        "plain": plain,
+        "good": rewrite_fmu(plain, d / "good.fmu", complete_model_description),
+        "leaky": build(d, "chk_leaky_slave", LEAKY_SLAVE, **state),
+        "bad_serialize": build(d, "chk_badser_slave", BAD_SERIALIZE_SLAVE, **state),
+        "crash": build(d, "chk_crash_slave", CRASH_SLAVE),
+        "segfault": build(d, "chk_segv_slave", SEGFAULT_SLAVE),
+    }
+
+
+@pytest.fixture(scope="module")
+def good_results(built) -> list[CheckResult]:
+    return run_checks(built["good"])
+
+
+# --------------------------------------------------------------------------- complete FMU
+
+
+def test_complete_fmu_passes_every_check(good_results):
+    assert [r.name for r in good_results] == CHECK_NAMES
+    assert all(r.status == PASS for r in good_results), format_table("good.fmu", good_results)
+
+
+def test_complete_fmu_details_say_what_was_checked(good_results):
+    assert detail(good_results, "binary") == f"binaries/{fmpy.platform}/ChkProbe{fmpy.sharedLibraryExtension}"
+    assert "serialize" in detail(good_results, "state")
+    assert "units m" in detail(good_results, "units")
+    # DefaultExperiment stopTime 1 s, capped at 0.1 s.
+    assert "t = 0.1 s" in detail(good_results, "short run")
+
+
+def test_check_results_are_frozen(good_results):
+    with pytest.raises(AttributeError):
+        good_results[0].status = FAIL  # type: ignore[misc]
+
+
+def test_cmd_check_returns_0_and_prints_table(built, capsys):
+    assert cmd_check(Namespace(fmus=[str(built["good"])], quiet=False)) == 0
+    out = capsys.readouterr().out
+    for name in CHECK_NAMES:
+        assert f"{name} " in out
+    assert "FAIL" not in out
+    assert "8 passed, 0 failed, 0 skipped" in out
+
+
+# --------------------------------------------------------------------------- FMUs that fail a check
+
+
+def test_plain_pythonfmu_fmu_fails_units(built):
+    results = run_checks(built["plain"])
+    s = statuses(results)
+    assert s["units"] == FAIL
+    assert "no unit on 3 Real variables: u, gain, x" in detail(results, "units")
+    # pythonfmu's ModelStructure lacks InitialUnknowns, and fmpy's message is passed on.
+    assert s["schema"] == FAIL
+    assert "InitialUnknowns" in detail(results, "schema")
+    assert s["short run"] == SKIP
+
+
+def test_undefined_unit_fails(built, tmp_path):
+    def undefined_unit(root):
+        complete_model_description(root)
+        next(root.iter("Real")).set("unit", "furlong")
+
+    results = run_checks(rewrite_fmu(built["plain"], tmp_path / "u.fmu", undefined_unit))
+    assert statuses(results)["units"] == FAIL
+    assert "'furlong' (u)" in detail(results, "units")
+
+
+def test_state_round_trip_catches_state_outside_the_variables(built):
+    results = run_checks(built["leaky"])
+    s = statuses(results)
+    assert s["lifecycle"] == PASS
+    assert s["state"] == FAIL
+    assert detail(results, "state").startswith("after set state: y:")
+
+
+def test_serialized_round_trip_is_checked_too(built):
+    results = run_checks(built["bad_serialize"])
+    assert statuses(results)["lifecycle"] == PASS
+    assert detail(results, "state") == "after (de)serialize: y: expected 7.0, got 4.0"
+
+
+def test_state_check_skipped_without_capability(built, tmp_path):
+    def no_state(root):
+        root.find("CoSimulation").set("canGetAndSetFMUstate", "false")
+
+    results = run_checks(rewrite_fmu(built["good"], tmp_path / "nostate.fmu", no_state))
+    s = statuses(results)
+    assert s["state"] == SKIP
+    assert "canGetAndSetFMUstate" in detail(results, "state")
+    assert s["short run"] == PASS
+
+
+def test_crashing_slave_gives_a_table_not_an_exception(built, capsys):
+    results = run_checks(built["crash"])
+    s = statuses(results)
+    assert s["lifecycle"] == FAIL
+    # The failed call, and the slave's own exception as pythonfmu logged it.
+    assert detail(results, "lifecycle").startswith("fmi2DoStep failed with status 4 (fatal); FMU Fatal:")
+    assert "chk probe exploded" in detail(results, "lifecycle")
+    assert s["state"] == SKIP and s["short run"] == SKIP
+    assert cmd_check(Namespace(fmus=[str(built["crash"])], quiet=False)) == 1
+    assert "lifecycle        | FAIL" in capsys.readouterr().out
+
+
+def test_missing_binary_fails_and_skips_what_needs_it(built, tmp_path):
+    fmu = rewrite_fmu(built["good"], tmp_path / "nobin.fmu",
+                      keep=lambda name: not name.startswith(f"binaries/{fmpy.platform}/"))
+    results = run_checks(fmu)
+    s = statuses(results)
+    assert s["binary"] == FAIL
+    assert "binaries for win64" in detail(results, "binary")
+    for name in ("lifecycle", "state", "short run"):
+        assert s[name] == SKIP
+        assert detail(results, name) == "needs a passing binary check"
+    assert s["schema"] == PASS and s["units"] == PASS
+
+
+def test_unloadable_binary_fails_lifecycle_and_keeps_cwd(tmp_path):
+    path = write_zip(tmp_path / "m.fmu", {
+        "modelDescription.xml": MD_CS_MINIMAL.format("{8c4e810f}"),
+        f"binaries/{fmpy.platform}/m{fmpy.sharedLibraryExtension}": b"this is not a shared library",
+    })
+    cwd = os.getcwd()
+    results = run_checks(path)
+    s = statuses(results)
+    assert [s[n] for n in ("zip", "modelDescription", "schema", "units", "binary")] == [PASS] * 5
+    assert s["lifecycle"] == FAIL
+    assert "Failed to load shared library" in detail(results, "lifecycle")
+    assert s["state"] == SKIP and s["short run"] == SKIP
+    # fmpy leaves the process in binaries/<platform> when loading fails; the battery must not.
+    assert os.getcwd() == cwd
+
+
+# --------------------------------------------------------------------------- broken archives
+
+
+def test_missing_file_is_a_fail_row(tmp_path):
+    results = run_checks(tmp_path / "absent.fmu")
+    assert results[0] == CheckResult("zip", FAIL, f"no such file: {tmp_path / 'absent.fmu'}")
+    assert all(r.status == SKIP for r in results[1:])
+
+
+def _random_bytes(tmp_path: Path, good: Path) -> Path:
+    path = tmp_path / "random.fmu"
+    path.write_bytes(random.Random(1).randbytes(4096))
+    return path
+
+
+def _truncated(tmp_path: Path, good: Path) -> Path:
+    data = good.read_bytes()
+    path = tmp_path / "truncated.fmu"
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def _bad_crc(tmp_path: Path, good: Path) -> Path:
+    # Stored (uncompressed) member: changing one payload byte leaves the zip readable but the CRC wrong.
+    path = write_zip(tmp_path / "crc.fmu", {"modelDescription.xml": b"A" * 100})
+    data = path.read_bytes()
+    path.write_bytes(data.replace(b"A" * 10, b"A" * 9 + b"B", 1))
+    return path
+
+
+@pytest.mark.parametrize("make", [_random_bytes, _truncated, _bad_crc], ids=["random", "truncated", "crc"])
+def test_corrupt_zip_fails_zip_check(make, built, tmp_path):
+    path = make(tmp_path, built["good"])
+    results = run_checks(path)
+    assert results[0].name == "zip" and results[0].status == FAIL
+    assert all(r.status == SKIP for r in results[1:])
+    assert cmd_check(Namespace(fmus=[str(path)], quiet=True)) == 1
+
+
+@pytest.mark.parametrize("name", ["../evil.txt", "sub/../../evil.txt", "/evil.txt", "..\\evil.txt",
+                                  "C:/evil.txt"])
+def test_unsafe_member_path_fails_before_anything_is_extracted(name, tmp_path, monkeypatch):
+    extracted = []
+    monkeypatch.setattr(fmpy, "extract", lambda *a, **k: extracted.append(a))
+    parents = [tmp_path, tmp_path.parent, Path(tempfile.gettempdir())]
+    assert not any((p / "evil.txt").exists() for p in parents)
+    path = write_zip(tmp_path / "evil.fmu", {"modelDescription.xml": MD_ME_ONLY.format("g"), name: b"x"})
+    results = run_checks(path)
+    assert results[0].status == FAIL
+    assert "unsafe member path" in results[0].detail and repr(name) in results[0].detail
+    assert all(r.status == SKIP for r in results[1:])
+    assert extracted == []
+    assert not any((p / "evil.txt").exists() for p in parents)
+
+
+# --------------------------------------------------------------------------- wrong kind of FMU
+
+
+@pytest.mark.parametrize(("xml", "message"), [
+    (MD_FMI1, "FMI version 1.0 is not supported (need 2.0)"),
+    (MD_FMI3, "FMI version 3.0 is not supported (need 2.0)"),
+    (MD_ME_ONLY, "not a co-simulation FMU (Model Exchange only)"),
+    ("<fmiModelDescription fmiVersion='2.0'", "modelDescription.xml does not parse"),
+])
+def test_model_description_problems(xml, message, tmp_path):
+    path = write_zip(tmp_path / "m.fmu", {"modelDescription.xml": xml.format("{8c4e810f-3df3-4a00-8276}")})
+    results = run_checks(path)
+    s = statuses(results)
+    assert s["zip"] == PASS
+    assert s["modelDescription"] == FAIL
+    assert detail(results, "modelDescription").startswith(message)
+    assert all(r.status == SKIP for r in results[2:])
+
+
+def test_zip_without_model_description(tmp_path):
+    results = run_checks(write_zip(tmp_path / "empty.fmu", {"resources/readme.txt": b"hi"}))
+    assert statuses(results)["modelDescription"] == FAIL
+    assert "no modelDescription.xml" in detail(results, "modelDescription")
+
+
+# --------------------------------------------------------------------------- output and CLI
+
+
+def test_format_table_continues_multiline_details_and_filters():
+    results = [CheckResult("zip", PASS, "fine"), CheckResult("schema", FAIL, "2 problems:\nfirst\nsecond"),
+               CheckResult("units", SKIP, "needs a passing schema check")]
+    table = format_table("x.fmu", results)
+    lines = table.splitlines()
+    assert lines[0] == "== x.fmu"
+    assert "schema | FAIL   | 2 problems:" in table
+    assert "       |        |   second" in table
+    assert lines[-1] == "FAIL: 1 passed, 1 failed, 1 skipped"
+    quiet = format_table("x.fmu", results, failures_only=True)
+    assert "zip" not in quiet and "units" not in quiet and "schema | FAIL" in quiet
+
+
+def test_cmd_check_mixed_fmus_returns_1(built, tmp_path, capsys):
+    bad = tmp_path / "bad.fmu"
+    bad.write_bytes(b"not a zip")
+    assert cmd_check(Namespace(fmus=[str(built["good"]), str(bad)], quiet=False)) == 1
+    out = capsys.readouterr().out
+    assert out.count("== ") == 2
+    assert "OK: 8 passed" in out and "FAIL: 0 passed, 1 failed, 7 skipped" in out
+
+
+def _cosim(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "cosim", *args], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=300)
+
+
+def test_cli_bad_fmu_exits_nonzero_with_table_and_no_traceback(tmp_path):
+    bad = tmp_path / "bad.fmu"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    proc = _cosim("check", str(bad))
+    assert proc.returncode == 1, proc.stderr
+    assert "zip              | FAIL" in proc.stdout
+    assert "modelDescription | SKIP" in proc.stdout
+    assert "Traceback" not in proc.stderr
+
+
+def test_cli_quiet_lists_only_failures(tmp_path):
+    proc = _cosim("check", "--quiet", str(tmp_path / "absent.fmu"))
+    assert proc.returncode == 1
+    assert "zip" in proc.stdout and "SKIP" not in proc.stdout.replace("skipped", "")
+    assert "Traceback" not in proc.stderr
+
+
+def test_cli_without_fmu_is_a_usage_error():
+    proc = _cosim("check")
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("which", ["plant_path", "controller_path"])
+def test_the_project_fmus_pass_every_check(request, which):
+    path = request.getfixturevalue(which)
+    results = run_checks(path)
+    assert [r.status for r in results] == ["PASS"] * len(results), format_table(path, results)
+
+
+def test_an_fmu_that_crashes_the_process_is_a_fail_row(built):
+    results = run_checks(built["segfault"])
+    assert [r.name for r in results] == CHECK_NAMES
+    lifecycle = next(r for r in results if r.name == "lifecycle")
+    assert lifecycle.status == FAIL and "crashed the checking process" in lifecycle.detail
+    assert "SIGSEGV" in lifecycle.detail
+    assert all(r.status == SKIP for r in results[CHECK_NAMES.index("lifecycle") + 1:])
