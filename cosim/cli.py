@@ -105,7 +105,10 @@ def cmd_design(args) -> int:
     from controller_fmu.design import save_design
 
     design, wall = make_design(args)
-    save_design(design, args.out)
+    try:
+        save_design(design, args.out)
+    except OSError as e:
+        raise CLIError(f"cannot write {args.out}: {e.strerror or e}") from None
     v = design.verification
     print(f"{design.ts.structure}: {design.ts.n_rules} rules, {design.options.describe()}")
     print(f"solver {design.solver}: build {design.build_time_s:.3f} s, solve {design.solve_time_s:.3f} s, "
@@ -146,6 +149,28 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_build(args) -> int:
+    """Build both FMUs from a design file (or the default design)."""
+    from controller_fmu.design import design_to_dict, load_design
+    from cosim.build import build_controller, build_plant
+
+    if args.design:
+        design = load_design(args.design)
+    else:
+        print("no --design given: designing the default controller (paper16, alpha=3, mu=10 N.m) ...")
+        design, wall = make_design(args)
+        print(f"designed and verified in {wall:.2f} s")
+    out = Path(args.out)
+    try:
+        plant = build_plant(out)
+        controller = build_controller(design_to_dict(design), out)
+    except OSError as e:
+        raise CLIError(f"cannot write the FMUs into {out}: {e}") from None
+    print(f"wrote {plant}")
+    print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m cosim",
@@ -160,6 +185,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="design.json", help="output file (default design.json)")
     p.set_defaults(func=cmd_design)
 
+    p = sub.add_parser("build", help="build ArmPlant.fmu and TSPDCController.fmu (FMI 2.0 co-simulation)",
+                       description="Build the plant and controller FMUs with pythonfmu and complete their "
+                       "modelDescription.xml. Without --design, the default controller is designed first; "
+                       "the design options below then apply.")
+    p.add_argument("--design", help="verified design file written by 'design' (re-verified before use)")
+    p.add_argument("--out", default="fmus", help="output folder (default fmus/)")
+    add_design_arguments(p)
+    p.set_defaults(func=cmd_build)
+
     p = sub.add_parser("simulate", help="reference simulation (scipy, no FMI) of the paper's scenario",
                        description="Design (or load --design) and simulate the nonlinear arm under the "
                        "continuous PDC law with solve_ivp; write the summary and plots.")
@@ -168,6 +202,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--t-end", type=float, default=3.0, help="simulated time in s (default 3)")
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.set_defaults(func=cmd_simulate)
+
+    def cmd_check(args) -> int:
+        from cosim.check import cmd_check  # lazily: importing fmpy is slow and only ``check`` needs it
+
+        return cmd_check(args)
+
+    p = sub.add_parser("check", help="compliance battery for FMI 2.0 co-simulation FMUs",
+                       description="Check each FMU (archive safety, modelDescription, schema, units, binary, "
+                       "lifecycle, state round trip, short run) and print a PASS/FAIL/SKIP table; "
+                       "exit 1 if any check failed.")
+    p.add_argument("fmus", nargs="+", metavar="FMU", help="FMU files to check")
+    p.add_argument("--quiet", action="store_true", help="list only the failed checks of each FMU")
+    p.set_defaults(func=cmd_check)
     return parser
 
 
