@@ -171,6 +171,74 @@ def cmd_build(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    """The main job: co-simulate, write results, print the paper comparison."""
+    import os
+
+    from cosim import runner
+    from cosim.master import run
+    from cosim.metrics import PAPER_RESULTS
+    from cosim.results import plot_result, run_summary, write_summary, write_trajectory
+    from cosim.sampling import step_warning
+    from cosim.system import SystemError_
+
+    say = (lambda *a, **k: None) if args.quiet else print
+    try:
+        system = runner.assemble(args, say)
+        sets = runner.parse_sets(args.set)
+        start: dict = {}
+        if not args.system and "plant" in system.components:
+            start = {c: dict(v) for c, v in runner.PAPER_START.items()}
+        for comp, values in sets.items():
+            start.setdefault(comp, {}).update(values)
+        schedule = runner.read_schedule(args.reference, system) if args.reference else None
+    except runner.RunError as e:
+        raise CLIError(str(e)) from None
+    design = runner.controller_design(system.components["controller"]) if "controller" in system.components else None
+    warnings = []
+    if design is not None:
+        w = step_warning(design, args.step, args.ordering)
+        if w:
+            warnings.append(w)
+            print(f"warning: {w}", file=sys.stderr)
+    say(f"co-simulating {', '.join(f'{n} = {p.name}' for n, p in system.components.items())}: "
+        f"{args.t_end:g} s at h = {args.step:g} s, {args.ordering}")
+    try:
+        result = run(system, args.t_end, args.step, args.ordering, start_values=start, schedule=schedule,
+                     progress=runner.Progress(not args.quiet))
+    except SystemError_ as e:
+        raise CLIError(str(e)) from None
+    result.warnings += warnings
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    theta_ref = start.get("controller", {}).get("theta_ref", 0.0)
+    summary = run_summary(result, theta_ref=theta_ref)
+    write_trajectory(result, out / "trajectory.csv")
+    write_summary(summary, out / "summary.json")
+    plots = plot_result(result, out, title=f"{args.ordering}, h = {args.step:g} s")
+    say(f"wrote {out}/trajectory.csv ({len(result.rows)} rows), summary.json"
+        + (f" and {', '.join(p.name for p in plots)}" if plots else ""))
+    if "settling_time_s" in summary:
+        say(f"\n{'':28s}{'paper':>12s}{'this run':>12s}")
+        for key, label in (("settling_time_s", "settling time (2 %) [s]"),
+                           ("peak_arm_velocity_rad_s", "peak arm velocity [rad/s]"),
+                           ("peak_torque_Nm", "peak motor torque [N.m]")):
+            say(f"{label:28s}{PAPER_RESULTS[key]:12.4g}{summary[key]:12.4g}")
+        say(f"{'wall time [s]':28s}{'':>12s}{summary['wall_time_s']:12.3g}"
+            f"   ({summary['steps_per_s']:.0f} steps/s, {summary['real_time_factor']:.2f} x real time)")
+    if result.error:
+        print(f"error: the run stopped at t = {result.rows[-1][0] if result.rows else 0:g} s: {result.error}",
+              file=sys.stderr)
+        print(f"partial results kept in {out}/", file=sys.stderr)
+        if "fatal" in result.error.lower():
+            # An FMU that returned fmi2Fatal may have corrupted this process: leave without teardown.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(1)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m cosim",
@@ -193,6 +261,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="fmus", help="output folder (default fmus/)")
     add_design_arguments(p)
     p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("run", help="the main job: co-simulate plant and controller FMUs, write results and plots",
+                       description="Co-simulate the plant and controller FMUs with a fixed-step fmpy master. "
+                       "By default: design the default controller, build both FMUs into fmus/, write "
+                       "fmus/SystemStructure.ssd, run the paper's scenario (arm at 2 deg, 0-3 s) and write "
+                       "trajectory.csv, summary.json and plots into results/.")
+    g = p.add_argument_group("system")
+    g.add_argument("--system", help="SSP 1.0 SystemStructure.ssd (or .ssp) naming the components and connections")
+    g.add_argument("--plant", help="use this FMU as the plant (same interface as ArmPlant)")
+    g.add_argument("--controller", help="use this FMU as the controller (same interface as TSPDCController)")
+    g.add_argument("--fmus", default="fmus", help="folder of the default FMUs (default fmus/)")
+    g.add_argument("--no-build", action="store_true", help="use the FMUs in --fmus as they are")
+    g.add_argument("--design", help="build the controller from this design file instead of designing")
+    g = p.add_argument_group("run")
+    g.add_argument("--step", type=float, default=1e-3, help="communication step h in s (default 1e-3)")
+    g.add_argument("--t-end", type=float, default=3.0, help="stop time in s (default 3)")
+    g.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="gauss-seidel: controller then plant, zero-delay sample and hold (default); "
+                   "jacobi: both from the previous exchange, one step of delay")
+    g.add_argument("--set", action="append", metavar="COMP.VAR=VALUE",
+                   help="parameter or start value, e.g. --set plant.J_arm=0.02 --set controller.theta_ref=1.57 "
+                   "(repeatable; the paper's plant.theta_arm_0 = 2 deg is the default)")
+    g.add_argument("--reference", metavar="CSV", help="set-point schedule: columns time, theta_ref (rad)")
+    g.add_argument("--out", default="results", help="output folder (default results/)")
+    g.add_argument("--quiet", action="store_true", help="print only warnings and errors")
+    add_design_arguments(p)
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("simulate", help="reference simulation (scipy, no FMI) of the paper's scenario",
                        description="Design (or load --design) and simulate the nonlinear arm under the "
@@ -220,12 +315,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from controller_fmu.design import DesignError
+    from cosim.build import BuildError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (CLIError, DesignError) as e:
+    except (CLIError, DesignError, BuildError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

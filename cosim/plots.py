@@ -12,7 +12,8 @@ import numpy as np  # noqa: E402
 
 
 def plot_trajectory(tr, out: Path, title: str = "") -> list[Path]:
-    """Write arm.png (position, velocity), torque.png and weights.png into ``out``."""
+    """Write arm.png (position, velocity), torque.png and, when ``tr.w`` has rule weights,
+    weights.png into ``out``."""
     out = Path(out)
     files = []
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
@@ -34,6 +35,8 @@ def plot_trajectory(tr, out: Path, title: str = "") -> list[Path]:
     ax.grid(True, alpha=0.3)
     files.append(_save(fig, out / "torque.png"))
 
+    if tr.w is None or not np.size(tr.w):
+        return files
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.stackplot(tr.t, tr.w.T, labels=[f"w[{j + 1}]" for j in range(tr.w.shape[1])])
     ax.set_xlabel("time [s]")

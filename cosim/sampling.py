@@ -1,0 +1,47 @@
+"""Is the design's sampled loop stable at the master's step? (zero-order hold, per vertex)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+
+def sampled_vertex_radius(A: np.ndarray, B: np.ndarray, K: np.ndarray, h: float, delay_steps: int) -> float:
+    """Largest spectral radius over the vertices of the ZOH-sampled loop x⁺ = Φx + Γu.
+
+    ``delay_steps`` 0: u_k = K x_k (Gauss–Seidel); 1: u_k = K x_{k−1} (Jacobi). A value ≥ 1 means
+    that at least one local loop is unstable at this step (necessary, not sufficient, for the
+    fuzzy loop).
+    """
+    n, m = B.shape
+    worst = 0.0
+    for Aj, Kj in zip(A, K):
+        M = expm(np.block([[Aj, B], [np.zeros((m, n + m))]]) * h)
+        Phi, Gam = M[:n, :n], M[:n, n:]
+        Kj = np.atleast_2d(Kj)
+        if delay_steps == 0:
+            closed = Phi + Gam @ Kj
+        else:
+            closed = np.block([[Phi, Gam], [Kj, np.zeros((m, m))]])
+        worst = max(worst, float(np.abs(np.linalg.eigvals(closed)).max()))
+    return worst
+
+
+def step_warning(design: dict, h: float, ordering: str) -> str | None:
+    """A warning when the design's closed-loop poles are too fast for the sampled loop at step h."""
+    from controller_fmu.tsmodel import Region, build_ts_model
+    from plant_fmu.model import ArmParams
+
+    ts = build_ts_model(ArmParams(**design["params"]), design["structure"], Region(**design["region"]))
+    K = np.array(design["gains"])
+    delay = 1 if ordering == "jacobi" else 0
+    radius = sampled_vertex_radius(ts.A, ts.B, K, h, delay)
+    rho_h = float(design.get("closed_loop_radius", np.nan)) * h
+    if radius >= 1.0:
+        return (f"the sampled loop is unstable at step {h:g} s with {ordering} ordering: a vertex loop has "
+                f"spectral radius {radius:.4f} >= 1 (closed-loop pole radius x h = {rho_h:.3g}); use a smaller "
+                f"--step or a design with --pole-radius")
+    if rho_h > 2.0:
+        return (f"closed-loop pole radius x h = {rho_h:.3g} > 2 at step {h:g} s: the sampled loop is stable at "
+                f"the vertices (radius {radius:.4f}) but close to its Nyquist band")
+    return None
