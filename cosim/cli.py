@@ -173,12 +173,10 @@ def cmd_build(args) -> int:
 
 def cmd_run(args) -> int:
     """The main job: co-simulate, write results, print the paper comparison."""
-    import os
-
     from cosim import runner
-    from cosim.master import run
+    from cosim.isolated import run_isolated
     from cosim.metrics import PAPER_RESULTS
-    from cosim.results import plot_result, run_summary, write_summary, write_trajectory
+    from cosim.results import plot_result, run_summary, write_summary
     from cosim.sampling import step_warning
     from cosim.system import SystemError_
 
@@ -187,7 +185,7 @@ def cmd_run(args) -> int:
         system = runner.assemble(args, say)
         sets = runner.parse_sets(args.set)
         start: dict = {}
-        if not args.system and "plant" in system.components:
+        if not args.system and runner.has_variable(system.components.get("plant"), "theta_arm_0"):
             start = {c: dict(v) for c, v in runner.PAPER_START.items()}
         for comp, values in sets.items():
             start.setdefault(comp, {}).update(values)
@@ -203,17 +201,16 @@ def cmd_run(args) -> int:
             print(f"warning: {w}", file=sys.stderr)
     say(f"co-simulating {', '.join(f'{n} = {p.name}' for n, p in system.components.items())}: "
         f"{args.t_end:g} s at h = {args.step:g} s, {args.ordering}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     try:
-        result = run(system, args.t_end, args.step, args.ordering, start_values=start, schedule=schedule,
-                     progress=runner.Progress(not args.quiet))
+        result = run_isolated(system, args.t_end, args.step, args.ordering, out / "trajectory.csv",
+                              start_values=start, schedule=schedule, progress=runner.Progress(not args.quiet))
     except SystemError_ as e:
         raise CLIError(str(e)) from None
     result.warnings += warnings
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     theta_ref = start.get("controller", {}).get("theta_ref", 0.0)
     summary = run_summary(result, theta_ref=theta_ref)
-    write_trajectory(result, out / "trajectory.csv")
     write_summary(summary, out / "summary.json")
     plots = plot_result(result, out, title=f"{args.ordering}, h = {args.step:g} s")
     say(f"wrote {out}/trajectory.csv ({len(result.rows)} rows), summary.json"
@@ -230,11 +227,6 @@ def cmd_run(args) -> int:
         print(f"error: the run stopped at t = {result.rows[-1][0] if result.rows else 0:g} s: {result.error}",
               file=sys.stderr)
         print(f"partial results kept in {out}/", file=sys.stderr)
-        if "fatal" in result.error.lower():
-            # An FMU that returned fmi2Fatal may have corrupted this process: leave without teardown.
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(1)
         return 1
     return 0
 

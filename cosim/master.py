@@ -83,11 +83,13 @@ class _Unit:
 
 def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel", t0: float = 0.0,
         start_values: dict[str, dict] | None = None, schedule: Schedule | None = None,
-        progress=None) -> Result:
+        progress=None, sink=None) -> Result:
     """Co-simulate ``system`` from t0 to t_end with communication step ``step`` (s).
 
     ``start_values`` (component → {variable: value}) are set in initialization mode after
-    the system's own parameter bindings. ``progress(fraction)`` is called now and then.
+    the system's own parameter bindings. ``progress(fraction)`` is called now and then;
+    ``sink``, if given, gets ``header(columns)`` once and ``row(values)`` per row as they
+    are computed (so a crash of the process still leaves them on disk).
     A non-OK status stops the run: ``Result.error`` holds the FMU's message and the rows
     computed so far are kept. Problems found before any step raise SystemError_.
     """
@@ -118,6 +120,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
                          [f"{u.name}.{i[3]}" for u in units for i in u.inputs] + \
                          list(schedule.targets if schedule else ())
         sched_targets = _schedule_targets(by_name, schedule)
+        if sink is not None:
+            sink.header(result.columns)
         last_report = time.perf_counter()
         for k in range(n_steps):
             t = t0 + k * step
@@ -128,11 +132,15 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
                 _apply_schedule(sched_targets, held or None)
             applied = _step_all(units, by_name, t, step, ordering)
             result.rows.append(row + applied + list(held))
+            if sink is not None:
+                sink.row(result.rows[-1])
             if progress and time.perf_counter() - last_report > 0.5:
                 progress((k + 1) / n_steps)
                 last_report = time.perf_counter()
         final = [t0 + n_steps * step] + [u.outputs[n] for u in units for n in u.real_out + u.bool_out]
         result.rows.append(final + (result.rows[-1][len(final):] if result.rows else []))
+        if sink is not None:
+            sink.row(result.rows[-1])
         for u in units:
             u.comp.terminate()
     except FMUError as e:

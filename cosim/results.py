@@ -14,6 +14,46 @@ from cosim.master import Result
 from cosim.metrics import summarize
 
 
+class CsvSink:
+    """Writes trajectory.csv row by row, flushed now and then, for runs that may crash."""
+
+    def __init__(self, path: Path, flush_every: int = 200):
+        self.f = open(path, "w", newline="")
+        self.w = csv.writer(self.f, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n")
+        self.n, self.flush_every = 0, flush_every
+
+    def header(self, columns) -> None:
+        self.w.writerow(columns)
+        self.f.flush()
+
+    def row(self, values) -> None:
+        self.w.writerow(values)
+        self.n += 1
+        if self.n % self.flush_every == 0:
+            self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def read_trajectory(path: Path) -> tuple[list[str], list[list[float]]]:
+    """Columns and rows of a trajectory.csv (complete rows only: a crash may cut the last one)."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f, quoting=csv.QUOTE_NONNUMERIC)
+        try:
+            columns = [str(c) for c in next(reader)]
+        except StopIteration:
+            return [], []
+        rows = []
+        try:
+            for r in reader:
+                if len(r) == len(columns):
+                    rows.append([float(v) for v in r])
+        except (csv.Error, ValueError):
+            pass  # a line cut by a crash
+    return columns, rows
+
+
 def write_trajectory(result: Result, path: Path) -> Path:
     """CSV in the FMI cross-check style: "time" first, quoted names, one row per communication point."""
     with open(path, "w", newline="") as f:

@@ -85,6 +85,16 @@ def read_schedule(path: str, system: System) -> Schedule:
     return Schedule(tuple(times), tuple(targets), tuple(values))
 
 
+def has_variable(path: Path | None, name: str) -> bool:
+    """True when the FMU at ``path`` is readable and declares variable ``name``."""
+    from fmpy import read_model_description
+
+    try:
+        return path is not None and any(v.name == name for v in read_model_description(str(path)).modelVariables)
+    except Exception:  # noqa: BLE001 - unreadable FMUs are reported by the system check
+        return False
+
+
 def controller_design(path: Path) -> dict | None:
     """The design bundled in one of our controller FMUs, or None for another FMU."""
     try:

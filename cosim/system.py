@@ -109,7 +109,7 @@ def check_system(system: System) -> list[str]:
             a, b = found
             if a.type != b.type:
                 problems.append(f"connection {c}: type {a.type} -> {b.type}")
-            elif (a.unit or b.unit) and a.unit != b.unit:
+            elif a.unit and b.unit and a.unit != b.unit:  # a side without a unit is not a mismatch
                 problems.append(f"connection {c}: unit {a.unit or 'none'} -> {b.unit or 'none'}")
     fed = {(c.end_element, c.end_connector) for c in system.connections}
     if len(fed) != len(system.connections):
