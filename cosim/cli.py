@@ -168,6 +168,10 @@ def cmd_build(args) -> int:
         raise CLIError(f"cannot write the FMUs into {out}: {e}") from None
     print(f"wrote {plant}")
     print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
+    if args.c_plant:
+        from cosim.build_c import build_c_plant
+
+        print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
     return 0
 
 
@@ -251,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "the design options below then apply.")
     p.add_argument("--design", help="verified design file written by 'design' (re-verified before use)")
     p.add_argument("--out", default="fmus", help="output folder (default fmus/)")
+    p.add_argument("--c-plant", action="store_true",
+                   help="also compile ArmPlantC.fmu, the plant in C (needs cmake and a C compiler)")
     add_design_arguments(p)
     p.set_defaults(func=cmd_build)
 

@@ -518,3 +518,20 @@ def test_speed_against_the_python_plant(plant_path, c_plant_path, paper_torque):
     print(f"\ndoStep at h = 1e-3 s over the paper scenario torque (1 s): ArmPlantC {c_us:.1f} us, "
           f"ArmPlant {py_us:.1f} us ({py_us / c_us:.0f}x)")
     assert c_us < py_us / 2
+
+
+def test_drop_in_with_cosim_run_plant_option(fmu_dir, c_plant_path, tmp_path):
+    """`cosim run --plant ArmPlantC.fmu` gives the Python plant's trajectory (paper scenario, 3 s)."""
+    import subprocess
+    import sys
+
+    def run(out, *extra):
+        r = subprocess.run([sys.executable, "-m", "cosim", "run", "--fmus", str(fmu_dir), "--no-build", "--quiet",
+                            "--out", str(tmp_path / out), *extra], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        return np.genfromtxt(tmp_path / out / "trajectory.csv", delimiter=",", names=True, deletechars="")
+
+    py, c = run("py"), run("c", "--plant", str(c_plant_path))
+    err = np.abs(py["plant.theta_arm"] - c["plant.theta_arm"]).max()
+    print(f"cosim run, C plant vs Python plant: max |dtheta_arm| = {err:.3g} rad")
+    assert err < 1e-6
