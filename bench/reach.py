@@ -23,9 +23,9 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             try:
                 d = max_alpha(ts, DesignOptions(mu=mu, contain_region=mu is not None))
-                alpha, peak = d.options.alpha, d.verification.max_input_bound
+                alpha = d.options.alpha
             except DesignError:
-                alpha, peak = None, None
+                alpha = None
             wall = time.perf_counter() - t
             figures.append({"structure": structure, "mu": mu, "max_alpha": alpha, "wall_s": wall})
             rows.append([structure, "none" if mu is None else f"{mu:g}",
