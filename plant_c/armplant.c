@@ -122,20 +122,23 @@ static void dopri_stages(const Params *p, const double x[N_STATES], double u, do
         err[i] = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]);
 }
 
+#define MAX_ATTEMPTS 20000 /* integrator.py::MAX_ATTEMPTS */
+
 /* Error-controlled Dormand-Prince 5(4) with FSAL over [0, h] (integrator.py::dopri_advance).
  * x is advanced in place; *h_next receives the step to try next. Returns 0, or -1 on step size
- * underflow (x is then partly advanced: callers pass a copy). Python's min/max keep their first
+ * underflow, -2 after MAX_ATTEMPTS steps (x is then partly advanced: callers pass a copy). Python's min/max keep their first
  * argument on ties and NaN; the comparisons below are written to do the same. */
 static int dopri_advance(const Params *p, double x[N_STATES], double u, double h, double h_try, double rtol,
                          double atol, double max_substep, double *h_next)
 {
     double k1[N_STATES], k7[N_STATES], x_new[N_STATES], e[N_STATES];
     double t = 0.0, step = h_try;
-    int i;
+    int i, attempts = 0;
     derivatives(p, x, u, k1);
     if (max_substep < step) step = max_substep;
     if (h < step) step = h;
     while (h - t > 1e-15 * h) {
+        if (++attempts > MAX_ATTEMPTS) return -2;
         const int last = step >= h - t;
         const double hh = last ? h - t : step;
         double sum = 0.0, err, factor;
@@ -923,11 +926,20 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     h_next = s->h_next;
     if (s->fixed_substeps > 0) {
         rk4_advance(&s->par, x, s->tau_in, communicationStepSize, (int)s->fixed_substeps);
-    } else if (dopri_advance(&s->par, x, s->tau_in, communicationStepSize, s->h_next, s->rtol, s->atol,
-                             s->max_substep, &h_next) != 0) {
-        log_msg(c, fmi2Error, MODEL ": integration failed at t = %g s: integrator step size underflow",
-                currentCommunicationPoint);
-        return fmi2Error;
+    } else {
+        const int rc = dopri_advance(&s->par, x, s->tau_in, communicationStepSize, s->h_next, s->rtol,
+                                     s->atol, s->max_substep, &h_next);
+        if (rc == -1) {
+            log_msg(c, fmi2Error, MODEL ": integration failed at t = %g s: integrator step size underflow",
+                    currentCommunicationPoint);
+            return fmi2Error;
+        }
+        if (rc == -2) {
+            log_msg(c, fmi2Error, MODEL ": integration failed at t = %g s: more than %d integrator steps in one "
+                    "communication step (the state is diverging or too stiff)", currentCommunicationPoint,
+                    MAX_ATTEMPTS);
+            return fmi2Error;
+        }
     }
     for (i = 0; i < N_STATES; ++i) {
         if (!isfinite(x[i])) {

@@ -24,6 +24,8 @@ _A = (
 )
 _E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 5.0
+#: Attempted steps allowed in one call: a diverging loop would otherwise grind on ever smaller steps.
+MAX_ATTEMPTS = 20000
 
 
 def rk4_advance(p: model.ArmParams, x: list[float], tau_in: float, h: float, n_substeps: int) -> list[float]:
@@ -64,7 +66,12 @@ def dopri_advance(
     t, n_evals = 0.0, 1
     k1 = f(p, x, tau_in)
     step = min(h_try, max_substep, h)
+    attempts = 0
     while h - t > 1e-15 * h:
+        attempts += 1
+        if attempts > MAX_ATTEMPTS:
+            raise ArithmeticError(f"more than {MAX_ATTEMPTS} integrator steps in one communication step "
+                                  f"(the state is diverging or too stiff)")
         last = step >= h - t
         hh = h - t if last else step
         k7, x_new, e = _dopri_stages(f, p, x, tau_in, hh, k1)

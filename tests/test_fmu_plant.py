@@ -236,3 +236,15 @@ def test_runtime_imports_only_stdlib_and_own_modules(plant_path, controller_path
             assert not foreign, f"{path.name}:{name} imports {foreign}"
         packages[path.name] = {n.split("/")[1].removesuffix(".py") for n in sources}
     assert not packages["ArmPlant.fmu"] & packages["TSPDCController.fmu"]
+
+
+def test_a_diverging_state_is_an_error_not_a_hang(component, plant_path):
+    """A huge deflection makes the cubic spring stiff beyond reason: the step fails in bounded work."""
+    import time
+
+    plant = component(plant_path)
+    plant.initialize({"theta_motor_0": 3e4})
+    t = time.perf_counter()
+    with pytest.raises(FMUError, match="diverging or too stiff"):
+        plant.step(0.0, 1e-3)
+    assert time.perf_counter() - t < 60.0
