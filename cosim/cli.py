@@ -188,11 +188,7 @@ def cmd_run(args) -> int:
     try:
         system = runner.assemble(args, say)
         sets = runner.parse_sets(args.set)
-        start: dict = {}
-        if not args.system and runner.has_variable(system.components.get("plant"), "theta_arm_0"):
-            start = {c: dict(v) for c, v in runner.PAPER_START.items()}
-        for comp, values in sets.items():
-            start.setdefault(comp, {}).update(values)
+        start = sets  # applied after the system's parameter bindings (the paper's scenario by default)
         schedule = runner.read_schedule(args.reference, system) if args.reference else None
     except runner.RunError as e:
         raise CLIError(str(e)) from None

@@ -118,7 +118,9 @@ def assemble(args, say=print) -> System:
         if not args.no_build and (not args.plant or not args.controller):
             _build_defaults(args, fmus, need_plant=not args.plant, need_controller=not args.controller, say=say)
         components = {"controller": controller, "plant": plant}
-        system = System(components, connect_by_name(components))
+        # the paper's scenario, as a parameter binding so that the SSD written below reproduces it
+        scenario = PAPER_START if has_variable(plant, "theta_arm_0") else {}
+        system = System(components, connect_by_name(components), {c: dict(v) for c, v in scenario.items()})
         if not args.plant and not args.controller:
             ssd = write_ssd(system, fmus / "SystemStructure.ssd")
             say(f"wrote {ssd}")

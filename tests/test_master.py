@@ -252,3 +252,18 @@ def test_reference_csv_drives_the_set_point(fmu_dir, tmp_path):
     data = np.genfromtxt(tmp_path / "o" / "trajectory.csv", delimiter=",", names=True, deletechars="")
     assert data["controller.theta_ref"][-1] == 0.2
     assert abs(data["plant.theta_arm"][-1] - 0.2) < 1e-3
+
+
+def test_the_written_ssd_reproduces_the_default_run(fmu_dir, tmp_path):
+    """`cosim run` writes SystemStructure.ssd with the paper's scenario; `--system` on it gives the same run."""
+    work = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, work)
+    first = cosim_cli("run", "--fmus", work, "--no-build", "--out", tmp_path / "a", "--quiet", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    ssd = read_system(work / "SystemStructure.ssd")
+    assert ssd.parameters == {"plant": {"theta_arm_0": math.radians(2.0)}}
+    second = cosim_cli("run", "--system", work / "SystemStructure.ssd", "--out", tmp_path / "b", "--quiet",
+                       cwd=tmp_path)
+    assert second.returncode == 0, second.stderr
+    a = (tmp_path / "a" / "trajectory.csv").read_text()
+    assert a == (tmp_path / "b" / "trajectory.csv").read_text() and len(a.splitlines()) == 3002
