@@ -212,7 +212,7 @@ def cmd_run(args) -> int:
     theta_ref = start.get("controller", {}).get("theta_ref", 0.0)
     summary = run_summary(result, theta_ref=theta_ref)
     write_summary(summary, out / "summary.json")
-    plots = plot_result(result, out, title=f"{args.ordering}, h = {args.step:g} s")
+    plots = plot_result(result, out, title=f"{args.ordering}, h = {args.step:g} s", theta_ref=theta_ref)
     say(f"wrote {out}/trajectory.csv ({len(result.rows)} rows), summary.json"
         + (f" and {', '.join(p.name for p in plots)}" if plots else ""))
     if "settling_time_s" in summary:

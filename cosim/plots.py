@@ -11,13 +11,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def plot_trajectory(tr, out: Path, title: str = "") -> list[Path]:
+def plot_trajectory(tr, out: Path, title: str = "", theta_ref: float = 0.0) -> list[Path]:
     """Write arm.png (position, velocity), torque.png and, when ``tr.w`` has rule weights,
     weights.png into ``out``."""
     out = Path(out)
     files = []
+    from cosim.metrics import settling_time
+
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
-    a1.plot(tr.t, np.degrees(tr.x[:, 2]))
+    a1.plot(tr.t, np.degrees(tr.x[:, 2]), label="θ_arm")
+    band = 0.02 * abs(tr.x[0, 2] - theta_ref)
+    if band > 0:
+        for sign in (-1, 1):
+            a1.axhline(np.degrees(theta_ref + sign * band), color="0.5", lw=0.8, ls="--")
+        ts = settling_time(tr.t, tr.x[:, 2] - theta_ref)
+        if np.isfinite(ts):
+            a1.axvline(ts, color="C2", lw=0.8)
+            a1.annotate(f"in the 2 % band from {ts:.3g} s", (ts, np.degrees(theta_ref + band)),
+                        xytext=(5, 8), textcoords="offset points", color="C2", fontsize=8)
     a1.set_ylabel("arm position θ_arm [deg]")
     a2.plot(tr.t, tr.x[:, 5], color="C1")
     a2.set_ylabel("arm velocity ω_arm [rad/s]")

@@ -128,7 +128,7 @@ def write_summary(summary: dict, path: Path) -> Path:
     return path
 
 
-def plot_result(result: Result, out: Path, title: str = "") -> list[Path]:
+def plot_result(result: Result, out: Path, title: str = "", theta_ref: float = 0.0) -> list[Path]:
     """arm.png (paper Fig. 2), torque.png (paper Fig. 3) and weights.png from a run."""
     from cosim.plots import plot_trajectory
     from cosim.reference import Trajectory
@@ -145,4 +145,6 @@ def plot_result(result: Result, out: Path, title: str = "") -> list[Path]:
     wcols = sorted((int(m.group(1)), c) for c in result.columns if (m := pattern.match(c)))
     w = data[:, [idx(c) for _, c in wcols]] if wcols else None
     tr = Trajectory(data[:, 0], x, data[:, idx(cols["tau"])], w)
-    return plot_trajectory(tr, out, title=title)
+    if cols["theta_ref"]:
+        theta_ref = float(data[-1, idx(cols["theta_ref"])])
+    return plot_trajectory(tr, out, title=title, theta_ref=theta_ref)
