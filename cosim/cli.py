@@ -1,4 +1,4 @@
-"""Command line: ``python -m cosim {design,build,run,check} …``.
+"""Command line: ``python -m cosim {design,build,run,check,compare,simulate} …``.
 
 Every expected failure (bad parameters, infeasible options, bad files) ends with
 one ``error:`` line on stderr and exit status 2, never a traceback.
@@ -291,6 +291,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--t-end", type=float, default=3.0, help="simulated time in s (default 3)")
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.set_defaults(func=cmd_simulate)
+
+    from cosim.compare import add_parser as add_compare_parser
+
+    add_compare_parser(sub)
 
     def cmd_check(args) -> int:
         from cosim.check import cmd_check  # lazily: importing fmpy is slow and only ``check`` needs it
