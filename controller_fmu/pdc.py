@@ -48,18 +48,38 @@ def rule_weights(z, z_min, z_max) -> list[float]:
 
     Rule j (0-based) has bit k of j (MSB first) = 1 for "premise k is Big".
     Weights are ≥ 0 and sum to 1 (memberships are clipped outside the bounds).
+    Each weight is the product of its memberships taken in premise order, ((m₁·m₂)·m₃)·…,
+    refined two premises at a time (one list per pair instead of one per premise).
     """
-    weights = [1.0]
+    memberships = []
     for zk, lo, hi in zip(z, z_min, z_max):
         big = big_membership(zk, lo, hi)
-        small = 1.0 - big
-        weights = [w * m for w in weights for m in (small, big)]
+        memberships.append((1.0 - big, big))
+    weights = [1.0]
+    k, n = 0, len(memberships)
+    while k + 1 < n:
+        (small1, big1), (small2, big2) = memberships[k], memberships[k + 1]
+        refined = []
+        for w in weights:
+            ws, wb = w * small1, w * big1
+            refined += (ws * small2, ws * big2, wb * small2, wb * big2)
+        weights = refined
+        k += 2
+    if k < n:
+        small1, big1 = memberships[k]
+        refined = []
+        for w in weights:
+            refined += (w * small1, w * big1)
+        weights = refined
     return weights
 
 
 def in_bounds(z, z_min, z_max) -> bool:
     """True when every premise lies within its designed bounds."""
-    return all(lo <= zk <= hi for zk, lo, hi in zip(z, z_min, z_max))
+    for zk, lo, hi in zip(z, z_min, z_max):
+        if not lo <= zk <= hi:
+            return False
+    return True
 
 
 def pdc_torque(weights, gains, x, theta_ref: float) -> float:
@@ -67,9 +87,10 @@ def pdc_torque(weights, gains, x, theta_ref: float) -> float:
 
     ``gains`` is a sequence of r rows of 6 gains (N·m/rad, N·m·s/rad).
     """
-    e = (x[0] - theta_ref, x[1] - theta_ref, x[2] - theta_ref, x[3], x[4], x[5])
+    x0, x1, x2, e3, e4, e5 = x
+    e0, e1, e2 = x0 - theta_ref, x1 - theta_ref, x2 - theta_ref
     u = 0.0
-    for w, K in zip(weights, gains):
+    for w, (k0, k1, k2, k3, k4, k5) in zip(weights, gains):
         if w:
-            u += w * (K[0] * e[0] + K[1] * e[1] + K[2] * e[2] + K[3] * e[3] + K[4] * e[4] + K[5] * e[5])
+            u += w * (k0 * e0 + k1 * e1 + k2 * e2 + k3 * e3 + k4 * e4 + k5 * e5)
     return u

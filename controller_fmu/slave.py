@@ -27,6 +27,7 @@ _PARAM = {"causality": Fmi2Causality.parameter, "variability": Fmi2Variability.f
 _INPUT_TEXT = ("measured motor angle", "measured gear angle", "measured arm angle",
                "measured motor angular velocity", "measured gear angular velocity",
                "measured arm angular velocity")
+_INPUT_NAMES = (*model.STATE_NAMES, "theta_ref")
 
 
 class TSPDCController(Fmi2Slave):
@@ -54,24 +55,29 @@ class TSPDCController(Fmi2Slave):
         self.in_region = True
         self._p = None
 
+        #: value reference -> index in self.x of the state inputs; of the outputs in [tau_in, *w]
+        self._input_index, self._output_index = {}, {}
         for i, (name, text) in enumerate(zip(model.STATE_NAMES, _INPUT_TEXT)):
-            self.register_variable(Real(name, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
-                                        description=text, getter=lambda i=i: self.x[i],
-                                        setter=lambda v, i=i: self.x.__setitem__(i, v)))
+            var = Real(name, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
+                       description=text, getter=lambda i=i: self.x[i], setter=lambda v, i=i: self.x.__setitem__(i, v))
+            self.register_variable(var)
+            self._input_index[var.value_reference] = i
         self.register_variable(Real("theta_ref", causality=Fmi2Causality.input,
                                     variability=Fmi2Variability.continuous, description="arm set-point"))
-        self.register_variable(Real("tau_in", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete,
-                                    description="commanded motor torque (held over the step)",
-                                    getter=lambda: self.tau_in, setter=None))
+        var = Real("tau_in", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete,
+                   description="commanded motor torque (held over the step)", getter=lambda: self.tau_in, setter=None)
+        self.register_variable(var)
+        self._output_index[var.value_reference] = 0
         for j in range(self.n_rules):
-            self.register_variable(Real(f"w[{j + 1}]", causality=Fmi2Causality.output,
-                                        variability=Fmi2Variability.discrete,
-                                        description=f"normalized weight of rule {j + 1}",
-                                        getter=lambda j=j: self.w[j], setter=None))
-        self.register_variable(Boolean("in_region", causality=Fmi2Causality.output,
-                                       variability=Fmi2Variability.discrete,
-                                       description="premises inside the designed region",
-                                       getter=lambda: self.in_region, setter=None))
+            var = Real(f"w[{j + 1}]", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete,
+                       description=f"normalized weight of rule {j + 1}", getter=lambda j=j: self.w[j], setter=None)
+            self.register_variable(var)
+            self._output_index[var.value_reference] = j + 1
+        self._input_vrs, self._output_vrs = list(self._input_index), list(self._output_index)
+        var = Boolean("in_region", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete,
+                      description="premises inside the designed region", getter=lambda: self.in_region, setter=None)
+        self.register_variable(var)
+        self._in_region_vr = var.value_reference
         for j in range(self.n_rules):
             for i in range(6):
                 self.register_variable(Real(gain_name(j + 1, i + 1), **_PARAM,
@@ -89,6 +95,36 @@ class TSPDCController(Fmi2Slave):
             self.register_variable(Real(name, description=f"{text} (for the premises)", **_PARAM,
                                         getter=lambda n=name: self.par[n],
                                         setter=lambda v, n=name: self.par.__setitem__(n, v)))
+
+    # -- variable access -------------------------------------------------------------------------
+    # Direct paths for the master's per-step calls (the state inputs, the outputs), with the
+    # results of pythonfmu's generic get_real/set_real/get_boolean; anything else goes the generic
+    # way, with its errors (KeyError for an unknown value reference, TypeError for a wrong type).
+    def get_real(self, vrs):
+        if vrs == self._output_vrs:  # what the master reads every step
+            return [self.tau_in, *self.w]
+        out = [self.tau_in, *self.w]
+        index = self._output_index
+        try:
+            return [out[index[vr]] for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        if vrs == self._input_vrs:  # what the master sets every step
+            self.x[:] = values
+            return
+        x, index = self.x, self._input_index
+        try:
+            for vr, v in zip(vrs, values):
+                x[index[vr]] = v
+        except KeyError:  # not only state inputs: all of them again, the generic way (same values)
+            super().set_real(vrs, values)
+
+    def get_boolean(self, vrs):
+        if len(vrs) == 1 and vrs[0] == self._in_region_vr:
+            return [bool(self.in_region)]
+        return super().get_boolean(vrs)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def exit_initialization_mode(self):
@@ -124,18 +160,21 @@ class TSPDCController(Fmi2Slave):
         return self._compute(current_time)
 
     def _compute(self, t: float) -> bool:
-        for name, v in zip(model.STATE_NAMES + ("theta_ref",), self.x + [self.theta_ref]):
-            if not math.isfinite(v):
-                self.log(f"TSPDCController: input {name} is {v!r} at t = {t:g} s", status=Fmi2Status.error)
-                return False
-        z = pdc.premise_values(self.structure, self._p, self.x)
+        x, theta_ref = self.x, self.theta_ref
+        # one sum is finite exactly when every term is (or, rarely, when finite terms overflow it)
+        if not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5] + theta_ref):
+            for name, v in zip(_INPUT_NAMES, (*x, theta_ref)):
+                if not math.isfinite(v):
+                    self.log(f"TSPDCController: input {name} is {v!r} at t = {t:g} s", status=Fmi2Status.error)
+                    return False
+        z = pdc.premise_values(self.structure, self._p, x)
         inside = pdc.in_bounds(z, self.z_min, self.z_max)
         if self.in_region and not inside:
             self.log(f"TSPDCController: premises left the designed region at t = {t:g} s "
                      f"(memberships clipped)", status=Fmi2Status.warning)
         self.in_region = inside
-        self.w = pdc.rule_weights(z, self.z_min, self.z_max)
-        tau = pdc.pdc_torque(self.w, self.K, self.x, self.theta_ref)
+        self.w = w = pdc.rule_weights(z, self.z_min, self.z_max)
+        tau = pdc.pdc_torque(w, self.K, x, theta_ref)
         if self.tau_max > 0.0:
             tau = min(max(tau, -self.tau_max), self.tau_max)
         self.tau_in = tau

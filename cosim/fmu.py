@@ -6,12 +6,14 @@ what the FMU said, and looks variables up by name once, not per step.
 
 from __future__ import annotations
 
+import ctypes
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from fmpy import extract, read_model_description
+from fmpy import platform as _platform
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -19,11 +21,19 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2Real,
+    fmi2ValueReference,
 )
 from fmpy.fmi2 import calloc as _calloc
 from fmpy.fmi2 import free as _free
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+_WARNING = 1  # fmi2Warning: a status above it is a failed call (as fmpy raises FMICallException)
+
+
+def _needed(name: str) -> bool:
+    """Whether an archive member is extracted: everything but the binaries of other platforms."""
+    return not name.startswith("binaries/") or name.startswith(f"binaries/{_platform}/")
 
 
 class FMUError(Exception):
@@ -55,7 +65,7 @@ class Component:
         if self.md.coSimulation is None:
             raise FMUError(f"{self.path.name} is not a co-simulation FMU")
         self._own_dir = unzip_dir is None
-        self.unzip_dir = unzip_dir or extract(str(self.path), tempfile.mkdtemp(prefix="cosim_"))
+        self.unzip_dir = unzip_dir or extract(str(self.path), tempfile.mkdtemp(prefix="cosim_"), include=_needed)
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.log: list[LogMessage] = []
         self._callbacks = self._make_callbacks()
@@ -86,13 +96,80 @@ class Component:
             result = fn(*args, **kwargs)
         except FMICallException as e:
             raise FMUError(f"{self.name}: {what} failed ({e}): {self._said(n)}") from None
-        if any(m.status in ("ERROR", "FATAL") for m in self.log[n:]):
+        if len(self.log) != n and any(m.status in ("ERROR", "FATAL") for m in self.log[n:]):
             # Some FMUs (pythonfmu ones among them) can only report an error by logging it.
             raise FMUError(f"{self.name}: {what} logged an error: {self._said(n)}")
         return result
 
     def _said(self, n: int) -> str:
         return "; ".join(m.text for m in self.log[n:] if m.status != "OK") or "no message logged"
+
+    def _failed(self, what: str, function: str, status: int, n: int) -> None:
+        """Raise FMUError as :meth:`call` does, for a raw call that returned ``status``."""
+        if status > _WARNING:
+            raise FMUError(f"{self.name}: {what} failed ({FMICallException(function, status)}): {self._said(n)}")
+        if any(m.status in ("ERROR", "FATAL") for m in self.log[n:]):
+            raise FMUError(f"{self.name}: {what} logged an error: {self._said(n)}")
+
+    # -- raw channels for a master's inner loop ----------------------------------------------------
+    # fmpy's getReal/setReal build two ctypes arrays and a list per call and convert every
+    # argument through argtypes; these bind the value references and the arrays once and call
+    # the FMU's functions directly. Status and log are checked exactly as by :meth:`call`.
+    def _raw(self, function: str):
+        fn = self.slave.dll[function]  # a fresh function pointer, without fmpy's argtypes
+        fn.restype = ctypes.c_int
+        return fn
+
+    def reader(self, vrs, typ: str = "Real"):
+        """A function filling and returning one preallocated array with the values of ``vrs``.
+
+        The array is reused by every call (copy it, e.g. ``values[:]``, to keep the values).
+        ``typ`` is ``"Real"`` (fmi2Real values) or ``"Boolean"`` (fmi2Boolean, a C int).
+        """
+        function, ctype = {"Real": ("fmi2GetReal", fmi2Real), "Boolean": ("fmi2GetBoolean", ctypes.c_int)}[typ]
+        what = "getReal" if typ == "Real" else "getBoolean"
+        fn, handle, log = self._raw(function), ctypes.c_void_p(self.slave.component), self.log
+        vr, nvr, values = (fmi2ValueReference * len(vrs))(*vrs), ctypes.c_size_t(len(vrs)), (ctype * len(vrs))()
+        failed = self._failed
+
+        def read():
+            n = len(log)
+            status = fn(handle, vr, nvr, values)
+            if status or len(log) != n:
+                failed(what, function, status, n)
+            return values
+
+        return read
+
+    def writer(self, vrs, what: str = "setReal"):
+        """``(values, write)``: write() sets the Real variables ``vrs`` to the preallocated
+        ctypes array ``values`` (fill it first, e.g. ``values[:] = [...]``); ``what`` names the
+        call in error messages."""
+        fn, handle, log = self._raw("fmi2SetReal"), ctypes.c_void_p(self.slave.component), self.log
+        vr, nvr, values = (fmi2ValueReference * len(vrs))(*vrs), ctypes.c_size_t(len(vrs)), (fmi2Real * len(vrs))()
+        failed = self._failed
+
+        def write():
+            n = len(log)
+            status = fn(handle, vr, nvr, values)
+            if status or len(log) != n:
+                failed(what, "fmi2SetReal", status, n)
+
+        return values, write
+
+    def stepper(self):
+        """A function ``step(t, h)`` doing what :meth:`step` does, with less overhead."""
+        fn, handle, log = self._raw("fmi2DoStep"), ctypes.c_void_p(self.slave.component), self.log
+        c_double, no_prior = ctypes.c_double, ctypes.c_int(1)
+        failed = self._failed
+
+        def step(t: float, h: float) -> None:
+            n = len(log)
+            status = fn(handle, c_double(t), c_double(h), no_prior)
+            if status or len(log) != n:
+                failed(f"doStep at t = {t:g} s", "fmi2DoStep", status, n)
+
+        return step
 
     def instantiate(self, logging_on: bool = True) -> None:
         self.call("instantiate", self.slave.instantiate, callbacks=self._callbacks, loggingOn=logging_on)

@@ -11,6 +11,7 @@ an input was set without a doStep in between.
 from __future__ import annotations
 
 import bisect
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -50,6 +51,8 @@ class Result:
     wall_time_s: float = 0.0
     error: str | None = None
     warnings: list[str] = field(default_factory=list)
+    #: wall time of the macro steps alone (s): no loading, instantiation, initialization, teardown
+    loop_time_s: float = 0.0
 
     def array(self) -> np.ndarray:
         return np.array(self.rows, dtype=float).reshape(len(self.rows), len(self.columns))
@@ -59,26 +62,47 @@ class Result:
 
 
 class _Unit:
-    """A component with its value references resolved once."""
+    """A component with its value references, arrays and FMI entry points resolved once.
+
+    ``values`` holds the last outputs read (Reals, then Booleans as 0.0/1.0), in the order of
+    ``real_out + bool_out``; ``sources`` says where each connected input takes its value from.
+    """
 
     def __init__(self, name: str, comp: Component, system: System):
         self.name, self.comp = name, comp
         vs = comp.variables
         self.real_out = [n for n, v in vs.items() if v.causality == "output" and v.type == "Real"]
         self.bool_out = [n for n, v in vs.items() if v.causality == "output" and v.type == "Boolean"]
-        self.real_out_vr = [vs[n].valueReference for n in self.real_out]
-        self.bool_out_vr = [vs[n].valueReference for n in self.bool_out]
         self.inputs = [(c.start_element, c.start_connector, vs[c.end_connector].valueReference, c.end_connector)
                        for c in system.connections if c.end_element == name]
-        self.outputs: dict[str, float] = {}
+        self.values: list[float] = []
+        self.sources: list[tuple[_Unit, int]] = []
+
+    def bind(self, by_name: dict) -> None:
+        """Resolve the FMI entry points (after instantiation) and the input sources."""
+        vs = self.comp.variables
+        self._read_real = self.comp.reader([vs[n].valueReference for n in self.real_out]) if self.real_out else None
+        self._read_bool = (self.comp.reader([vs[n].valueReference for n in self.bool_out], "Boolean")
+                           if self.bool_out else None)
+        self._in_values, self._write = self.comp.writer([i[2] for i in self.inputs]) if self.inputs else (None, None)
+        self.step = self.comp.stepper()
+        names = {u: {n: k for k, n in enumerate(u.real_out + u.bool_out)} for u in by_name.values()}
+        self.sources = [(by_name[src], names[by_name[src]][var]) for src, var, _, _ in self.inputs]
 
     def read_outputs(self) -> None:
-        s = self.comp.slave
-        if self.real_out_vr:
-            self.outputs.update(zip(self.real_out, self.comp.call("getReal", s.getReal, self.real_out_vr)))
-        if self.bool_out_vr:
-            self.outputs.update(zip(self.bool_out, map(float, self.comp.call("getBoolean", s.getBoolean,
-                                                                               self.bool_out_vr))))
+        values = self._read_real()[:] if self._read_real is not None else []
+        if self._read_bool is not None:
+            values += map(float, self._read_bool()[:])  # a slice first: iterating ctypes arrays is slow
+        self.values = values
+
+    def set_inputs(self) -> list[float]:
+        """Set every connected input to its source's last output; the values set."""
+        if self._write is None:
+            return []
+        vals = [src.values[k] for src, k in self.sources]
+        self._in_values[:] = vals
+        self._write()
+        return vals
 
 
 def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel", t0: float = 0.0,
@@ -115,6 +139,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
             units.append(_Unit(name, comp, system))
             comp.instantiate()
         by_name = {u.name: u for u in units}
+        for u in units:
+            u.bind(by_name)
         _initialize(units, by_name, values, schedule, t0)
         result.columns = ["time"] + [f"{u.name}.{n}" for u in units for n in u.real_out + u.bool_out] + \
                          [f"{u.name}.{i[3]}" for u in units for i in u.inputs] + \
@@ -122,25 +148,44 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
         sched_targets = _schedule_targets(by_name, schedule)
         if sink is not None:
             sink.header(result.columns)
-        last_report = time.perf_counter()
-        for k in range(n_steps):
-            t = t0 + k * step
-            row = [t] + [u.outputs[n] for u in units for n in u.real_out + u.bool_out]
-            held = ()
-            if schedule is not None:
-                held = schedule.at(t) or ()
-                _apply_schedule(sched_targets, held or None)
-            applied = _step_all(units, by_name, t, step, ordering)
-            result.rows.append(row + applied + list(held))
-            if sink is not None:
-                sink.row(result.rows[-1])
-            if progress and time.perf_counter() - last_report > 0.5:
-                progress((k + 1) / n_steps)
-                last_report = time.perf_counter()
-        final = [t0 + n_steps * step] + [u.outputs[n] for u in units for n in u.real_out + u.bool_out]
-        result.rows.append(final + (result.rows[-1][len(final):] if result.rows else []))
+        last_report = loop_start = time.perf_counter()
+        rows, append = result.rows, result.rows.append
+        sink_row = sink.row if sink is not None else None
+        step_all = _step_jacobi if ordering == "jacobi" else _step_gauss_seidel
+        # The rows are many small lists that live until the end: pausing the cyclic garbage
+        # collector over the loop spares its repeated scans of them (~4 % of a step); any cycle
+        # made meanwhile is collected once it is enabled again.
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            for k in range(n_steps):
+                t = t0 + k * step
+                row = [t]
+                for u in units:
+                    row += u.values
+                if schedule is not None:
+                    held = schedule.at(t) or ()
+                    _apply_schedule(sched_targets, held or None)
+                    row += step_all(units, t, step)
+                    row += held
+                else:
+                    row += step_all(units, t, step)
+                append(row)
+                if sink_row is not None:
+                    sink_row(row)
+                if progress and time.perf_counter() - last_report > 0.5:
+                    progress((k + 1) / n_steps)
+                    last_report = time.perf_counter()
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        result.loop_time_s = time.perf_counter() - loop_start
+        final = [t0 + n_steps * step]
+        for u in units:
+            final += u.values
+        rows.append(final + (rows[-1][len(final):] if rows else []))
         if sink is not None:
-            sink.row(result.rows[-1])
+            sink.row(rows[-1])
         for u in units:
             u.comp.terminate()
     except FMUError as e:
@@ -186,9 +231,7 @@ def _initialize(units, by_name, values, schedule, t0) -> None:
     for u in units:
         u.read_outputs()
     for u in units:
-        if u.inputs:
-            u.comp.call("setReal", u.comp.slave.setReal, [i[2] for i in u.inputs],
-                        [by_name[src].outputs[var] for src, var, _, _ in u.inputs])
+        u.set_inputs()
     for u in units:
         u.comp.exit_initialization()
     for u in units:
@@ -196,48 +239,51 @@ def _initialize(units, by_name, values, schedule, t0) -> None:
 
 
 def _schedule_targets(by_name, schedule):
+    """One setter per schedule target: a Real through a preallocated writer, others by name."""
     if schedule is None:
         return []
     out = []
     for target in schedule.targets:
-        comp, var = target.split(".", 1)
-        out.append((by_name[comp].comp, var))
+        name, var = target.split(".", 1)
+        comp = by_name[name].comp
+        v = comp.variables.get(var)
+        if v is not None and v.type == "Real":
+            values, write = comp.writer([v.valueReference], what="set Real")
+
+            def setter(value, values=values, write=write):
+                values[0] = value
+                write()
+        else:
+            def setter(value, comp=comp, var=var):
+                comp.set({var: value})
+        out.append(setter)
     return out
 
 
 def _apply_schedule(targets, values) -> None:
     if values is None:
         return
-    for (comp, var), value in zip(targets, values):
-        comp.set({var: value})
+    for setter, value in zip(targets, values):
+        setter(value)
 
 
-def _step_all(units, by_name, t, h, ordering) -> list[float]:
+def _step_gauss_seidel(units, t, h) -> list[float]:
+    """Each component in turn: inputs from the latest outputs, doStep, read its outputs."""
     applied = []
-    if ordering == "jacobi":
-        for u in units:  # all inputs from the previous exchange ...
-            applied += _set_inputs(u, by_name)
-        for u in units:  # ... then every component steps
-            _do_step(u, t, h)
-        for u in units:
-            u.read_outputs()
-    else:
-        per_unit = {}
-        for u in units:
-            per_unit[u.name] = _set_inputs(u, by_name)
-            _do_step(u, t, h)
-            u.read_outputs()
-        applied = [v for u in units for v in per_unit[u.name]]
+    for u in units:
+        applied += u.set_inputs()
+        u.step(t, h)
+        u.read_outputs()
     return applied
 
 
-def _set_inputs(u: _Unit, by_name) -> list[float]:
-    if not u.inputs:
-        return []
-    vals = [by_name[src].outputs[var] for src, var, _, _ in u.inputs]
-    u.comp.call("setReal", u.comp.slave.setReal, [i[2] for i in u.inputs], vals)
-    return vals
-
-
-def _do_step(u: _Unit, t: float, h: float) -> None:
-    u.comp.step(t, h)
+def _step_jacobi(units, t, h) -> list[float]:
+    """All inputs from the previous exchange, then every component steps, then all are read."""
+    applied = []
+    for u in units:
+        applied += u.set_inputs()
+    for u in units:
+        u.step(t, h)
+    for u in units:
+        u.read_outputs()
+    return applied

@@ -12,7 +12,7 @@
  *
  * Bit-for-bit agreement with the Python plant needs: IEEE double arithmetic
  * without contraction into FMAs (-ffp-contract=off, no -ffast-math), the same
- * libm (exp, tanh, pow), and pow() for Python's "q ** 2" (see ipow below).
+ * libm (exp, tanh, pow), and pow() for Python's "err ** -0.2" (see ipow below).
  * No globals are written: every instance owns its state.
  */
 
@@ -39,7 +39,7 @@ typedef struct {
     double J_motor, J_gear, J_arm, K_arm, d_gb, d_arm, k_gb1, k_gb3, F_c, F_s, v_s, F_v, v_eps;
 } Params;
 
-/* Vector field f(x, tau_in) of plant_fmu/model.py::derivatives, operation for operation. */
+/* Vector field f(x, tau_in) of plant_fmu/model.py::derivatives (its accelerations), operation for operation. */
 static void derivatives(const Params *p, const double x[N_STATES], double tau_in, double dx[N_STATES])
 {
     const double th_m = x[0], th_g = x[1], th_a = x[2], w_m = x[3], w_g = x[4], w_a = x[5];
@@ -94,11 +94,13 @@ static const double E1 = 71.0 / 57600.0, E3 = -71.0 / 16695.0, E4 = 71.0 / 1920.
                     E6 = 22.0 / 525.0, E7 = -1.0 / 40.0;
 static const double SAFETY = 0.9, MIN_FACTOR = 0.2, MAX_FACTOR = 5.0;
 
-/* Python's float "**" calls libm pow(); a compiler would fold pow(q, 2.0) into q*q, which may
- * differ from glibc's pow in the last bit. Calling through a volatile pointer keeps libm's pow. */
+/* Python's float "**" calls libm pow(); a compiler could replace a pow() call by its own
+ * expansion, which may differ from glibc's pow in the last bit. Calling through a volatile
+ * pointer keeps libm's pow. (The error norm squares with q * q, as integrator.py does.) */
 static double (*const volatile ipow)(double, double) = pow;
 
-/* The six further stages of one step (integrator.py::_dopri_stages). */
+/* The six further stages of one step (the unrolled stages of integrator.py::dopri_advance: the same
+ * sums per state entry, in the same order). */
 static void dopri_stages(const Params *p, const double x[N_STATES], double u, double h, const double k1[N_STATES],
                          double k7[N_STATES], double x7[N_STATES], double err[N_STATES])
 {
@@ -145,8 +147,8 @@ static int dopri_advance(const Params *p, double x[N_STATES], double u, double h
         dopri_stages(p, x, u, hh, k1, k7, x_new, e);
         for (i = 0; i < N_STATES; ++i) {
             const double a = fabs(x[i]), b = fabs(x_new[i]);
-            const double scale = atol + rtol * (b > a ? b : a);
-            sum += ipow(fabs(e[i] / scale), 2.0);
+            const double q = e[i] / (atol + rtol * (b > a ? b : a));
+            sum += q * q;
         }
         err = sqrt(sum / 6.0);
         if (err == 0.0) {

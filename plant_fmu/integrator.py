@@ -23,6 +23,8 @@ _A = (
     (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
 )
 _E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
+#: The nonzero coefficients in the order dopri_advance unpacks them: a21 … a65, a71 a73 … a76, e1 e3 … e7.
+_TABLEAU = (*_A[1], *_A[2], *_A[3], *_A[4], *_A[5], _A[6][0], *_A[6][2:], _E[0], *_E[2:])
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 5.0
 #: Attempted steps allowed in one call: a diverging loop would otherwise grind on ever smaller steps.
 MAX_ATTEMPTS = 20000
@@ -61,10 +63,27 @@ def dopri_advance(
     -------
     x_new, h_next, n_evals : list of 6 floats, float, int
         State at the end of the step, step size to try next, derivative evaluations.
+
+    Notes
+    -----
+    Unrolled over the six scalar states (no list per stage): the rates of the angles are the
+    velocities of the stage state, those of the velocities come from
+    :func:`plant_fmu.model.accelerations`. Every entry is computed with the floating-point
+    operations, in the order, of the textbook vector form (stage k_j, state entry i):
+    ``y_i = x_i + h·(a_j1·k1_i + a_j2·k2_i + …)``, error ``h·Σ e_j·k_j,i``, and the RMS norm
+    ``sqrt(Σ_i q_i·q_i / 6)`` with ``q_i = err_i / (atol + rtol·max(|x_i|, |x_new,i|))`` summed
+    for i = 0…5; plant_c/armplant.c does the same operations.
     """
-    f = model.derivatives
+    # the tableau as locals (LOAD_FAST in the hot loop)
+    (A21, A31, A32, A41, A42, A43, A51, A52, A53, A54, A61, A62, A63, A64, A65, A71, A73, A74, A75, A76,
+     E1, E3, E4, E5, E6, E7) = _TABLEAU
+    acc = model.accelerations
+    x0, x1, x2, x3, x4, x5 = x
+    u = tau_in
+    # k1 = f(x): (x3, x4, x5, a1, b1, c1); after an accepted step k1 = k7 (FSAL), whose angle
+    # rates are the velocities of the new x again.
+    a1, b1, c1 = acc(p, x0, x1, x2, x3, x4, x5, u)
     t, n_evals = 0.0, 1
-    k1 = f(p, x, tau_in)
     step = min(h_try, max_substep, h)
     attempts = 0
     while h - t > 1e-15 * h:
@@ -74,46 +93,96 @@ def dopri_advance(
                                   f"(the state is diverging or too stiff)")
         last = step >= h - t
         hh = h - t if last else step
-        k7, x_new, e = _dopri_stages(f, p, x, tau_in, hh, k1)
+        # stage 2
+        p20 = x0 + hh * (A21 * x3)
+        p21 = x1 + hh * (A21 * x4)
+        p22 = x2 + hh * (A21 * x5)
+        v20 = x3 + hh * (A21 * a1)
+        v21 = x4 + hh * (A21 * b1)
+        v22 = x5 + hh * (A21 * c1)
+        a2, b2, c2 = acc(p, p20, p21, p22, v20, v21, v22, u)
+        # stage 3
+        p30 = x0 + hh * (A31 * x3 + A32 * v20)
+        p31 = x1 + hh * (A31 * x4 + A32 * v21)
+        p32 = x2 + hh * (A31 * x5 + A32 * v22)
+        v30 = x3 + hh * (A31 * a1 + A32 * a2)
+        v31 = x4 + hh * (A31 * b1 + A32 * b2)
+        v32 = x5 + hh * (A31 * c1 + A32 * c2)
+        a3, b3, c3 = acc(p, p30, p31, p32, v30, v31, v32, u)
+        # stage 4
+        p40 = x0 + hh * (A41 * x3 + A42 * v20 + A43 * v30)
+        p41 = x1 + hh * (A41 * x4 + A42 * v21 + A43 * v31)
+        p42 = x2 + hh * (A41 * x5 + A42 * v22 + A43 * v32)
+        v40 = x3 + hh * (A41 * a1 + A42 * a2 + A43 * a3)
+        v41 = x4 + hh * (A41 * b1 + A42 * b2 + A43 * b3)
+        v42 = x5 + hh * (A41 * c1 + A42 * c2 + A43 * c3)
+        a4, b4, c4 = acc(p, p40, p41, p42, v40, v41, v42, u)
+        # stage 5
+        p50 = x0 + hh * (A51 * x3 + A52 * v20 + A53 * v30 + A54 * v40)
+        p51 = x1 + hh * (A51 * x4 + A52 * v21 + A53 * v31 + A54 * v41)
+        p52 = x2 + hh * (A51 * x5 + A52 * v22 + A53 * v32 + A54 * v42)
+        v50 = x3 + hh * (A51 * a1 + A52 * a2 + A53 * a3 + A54 * a4)
+        v51 = x4 + hh * (A51 * b1 + A52 * b2 + A53 * b3 + A54 * b4)
+        v52 = x5 + hh * (A51 * c1 + A52 * c2 + A53 * c3 + A54 * c4)
+        a5, b5, c5 = acc(p, p50, p51, p52, v50, v51, v52, u)
+        # stage 6
+        p60 = x0 + hh * (A61 * x3 + A62 * v20 + A63 * v30 + A64 * v40 + A65 * v50)
+        p61 = x1 + hh * (A61 * x4 + A62 * v21 + A63 * v31 + A64 * v41 + A65 * v51)
+        p62 = x2 + hh * (A61 * x5 + A62 * v22 + A63 * v32 + A64 * v42 + A65 * v52)
+        v60 = x3 + hh * (A61 * a1 + A62 * a2 + A63 * a3 + A64 * a4 + A65 * a5)
+        v61 = x4 + hh * (A61 * b1 + A62 * b2 + A63 * b3 + A64 * b4 + A65 * b5)
+        v62 = x5 + hh * (A61 * c1 + A62 * c2 + A63 * c3 + A64 * c4 + A65 * c5)
+        a6, b6, c6 = acc(p, p60, p61, p62, v60, v61, v62, u)
+        # stage 7: the 5th-order solution (b = a7, so its rates are the next k1)
+        n0 = x0 + hh * (A71 * x3 + A73 * v30 + A74 * v40 + A75 * v50 + A76 * v60)
+        n1 = x1 + hh * (A71 * x4 + A73 * v31 + A74 * v41 + A75 * v51 + A76 * v61)
+        n2 = x2 + hh * (A71 * x5 + A73 * v32 + A74 * v42 + A75 * v52 + A76 * v62)
+        n3 = x3 + hh * (A71 * a1 + A73 * a3 + A74 * a4 + A75 * a5 + A76 * a6)
+        n4 = x4 + hh * (A71 * b1 + A73 * b3 + A74 * b4 + A75 * b5 + A76 * b6)
+        n5 = x5 + hh * (A71 * c1 + A73 * c3 + A74 * c4 + A75 * c5 + A76 * c6)
+        a7, b7, c7 = acc(p, n0, n1, n2, n3, n4, n5, u)
         n_evals += 6
-        err = math.sqrt(sum((ei / (atol + rtol * max(abs(a), abs(b)))) ** 2
-                            for ei, a, b in zip(e, x, x_new)) / 6.0)
+        # local error estimate per entry, scaled, summed in entry order
+        e = hh * (E1 * x3 + E3 * v30 + E4 * v40 + E5 * v50 + E6 * v60 + E7 * n3)
+        a = x0 if x0 >= 0.0 else -x0
+        b = n0 if n0 >= 0.0 else -n0
+        q = e / (atol + rtol * (b if b > a else a))
+        s = q * q
+        e = hh * (E1 * x4 + E3 * v31 + E4 * v41 + E5 * v51 + E6 * v61 + E7 * n4)
+        a = x1 if x1 >= 0.0 else -x1
+        b = n1 if n1 >= 0.0 else -n1
+        q = e / (atol + rtol * (b if b > a else a))
+        s += q * q
+        e = hh * (E1 * x5 + E3 * v32 + E4 * v42 + E5 * v52 + E6 * v62 + E7 * n5)
+        a = x2 if x2 >= 0.0 else -x2
+        b = n2 if n2 >= 0.0 else -n2
+        q = e / (atol + rtol * (b if b > a else a))
+        s += q * q
+        e = hh * (E1 * a1 + E3 * a3 + E4 * a4 + E5 * a5 + E6 * a6 + E7 * a7)
+        a = x3 if x3 >= 0.0 else -x3
+        b = n3 if n3 >= 0.0 else -n3
+        q = e / (atol + rtol * (b if b > a else a))
+        s += q * q
+        e = hh * (E1 * b1 + E3 * b3 + E4 * b4 + E5 * b5 + E6 * b6 + E7 * b7)
+        a = x4 if x4 >= 0.0 else -x4
+        b = n4 if n4 >= 0.0 else -n4
+        q = e / (atol + rtol * (b if b > a else a))
+        s += q * q
+        e = hh * (E1 * c1 + E3 * c3 + E4 * c4 + E5 * c5 + E6 * c6 + E7 * c7)
+        a = x5 if x5 >= 0.0 else -x5
+        b = n5 if n5 >= 0.0 else -n5
+        q = e / (atol + rtol * (b if b > a else a))
+        s += q * q
+        err = math.sqrt(s / 6.0)
         factor = _MAX_FACTOR if err == 0.0 else min(_MAX_FACTOR, max(_MIN_FACTOR, _SAFETY * err ** -0.2))
         if err <= 1.0:
             t = h if last else t + hh
-            x, k1 = x_new, k7
+            x0, x1, x2, x3, x4, x5 = n0, n1, n2, n3, n4, n5
+            a1, b1, c1 = a7, b7, c7
             if not last or hh == step:
                 step = min(hh * factor, max_substep)
         else:
             step = hh * max(factor, _MIN_FACTOR)
             if step < 1e-14:
                 raise ArithmeticError("integrator step size underflow")
-    return x, step, n_evals
-
-
-def _dopri_stages(f, p, x, u, h, k1):
-    """The six further stages of one Dormand–Prince step, unrolled for speed.
-
-    Returns the last stage derivative k7 (the next k1, FSAL), the 5th-order
-    solution (the last stage point) and the local error estimate per state entry.
-    """
-    a2, a3, a4, a5, a6, a7 = _A[1:]
-    x2 = [xi + h * (a2[0] * q1) for xi, q1 in zip(x, k1)]
-    k2 = f(p, x2, u)
-    x3 = [xi + h * (a3[0] * q1 + a3[1] * q2) for xi, q1, q2 in zip(x, k1, k2)]
-    k3 = f(p, x3, u)
-    x4 = [xi + h * (a4[0] * q1 + a4[1] * q2 + a4[2] * q3) for xi, q1, q2, q3 in zip(x, k1, k2, k3)]
-    k4 = f(p, x4, u)
-    x5 = [xi + h * (a5[0] * q1 + a5[1] * q2 + a5[2] * q3 + a5[3] * q4)
-          for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4)]
-    k5 = f(p, x5, u)
-    x6 = [xi + h * (a6[0] * q1 + a6[1] * q2 + a6[2] * q3 + a6[3] * q4 + a6[4] * q5)
-          for xi, q1, q2, q3, q4, q5 in zip(x, k1, k2, k3, k4, k5)]
-    k6 = f(p, x6, u)
-    x7 = [xi + h * (a7[0] * q1 + a7[2] * q3 + a7[3] * q4 + a7[4] * q5 + a7[5] * q6)
-          for xi, q1, q3, q4, q5, q6 in zip(x, k1, k3, k4, k5, k6)]
-    k7 = f(p, x7, u)
-    e1, _, e3, e4, e5, e6, e7 = _E
-    err = [h * (e1 * q1 + e3 * q3 + e4 * q4 + e5 * q5 + e6 * q6 + e7 * q7)
-           for q1, q3, q4, q5, q6, q7 in zip(k1, k3, k4, k5, k6, k7)]
-    return k7, x7, err
+    return [x0, x1, x2, x3, x4, x5], step, n_evals

@@ -151,19 +151,26 @@ def input_vector(p: ArmParams) -> list[float]:
     return [0.0, 0.0, 0.0, 1.0 / p.J_motor, 0.0, 0.0]
 
 
-def derivatives(p: ArmParams, x, tau_in: float) -> list[float]:
-    """Nonlinear vector field ẋ = f(x, τ_in) (paper Eqs. 4–12, corrected)."""
-    th_m, th_g, th_a, w_m, w_g, w_a = x
+def accelerations(p: ArmParams, th_m: float, th_g: float, th_a: float, w_m: float, w_g: float, w_a: float,
+                  tau_in: float) -> tuple[float, float, float]:
+    """Angular accelerations (ω̇m, ω̇g, ω̇a) in rad/s² at state (θm, θg, θa, ωm, ωg, ωa) and torque τ_in.
+
+    The equations of motion (paper Eqs. 4–12, corrected), written once: :func:`derivatives`
+    and the integrators call this (scalar arguments, no list per call).
+    """
     t_gb = gearbox_torque(p, th_m - th_g) + p.d_gb * (w_m - w_g)
     t_arm = p.K_arm * (th_g - th_a) + p.d_arm * (w_g - w_a)
-    return [
-        w_m,
-        w_g,
-        w_a,
+    return (
         (tau_in - t_gb - friction_torque(p, w_m)) / p.J_motor,
         (t_gb - t_arm) / p.J_gear,
         t_arm / p.J_arm,
-    ]
+    )
+
+
+def derivatives(p: ArmParams, x, tau_in: float) -> list[float]:
+    """Nonlinear vector field ẋ = f(x, τ_in): the velocities, then :func:`accelerations`."""
+    th_m, th_g, th_a, w_m, w_g, w_a = x
+    return [w_m, w_g, w_a, *accelerations(p, th_m, th_g, th_a, w_m, w_g, w_a, tau_in)]
 
 
 def rk4_step(p: ArmParams, x: list[float], tau_in: float, h: float) -> list[float]:

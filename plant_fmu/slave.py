@@ -41,15 +41,23 @@ class ArmPlant(Fmi2Slave):
         self.initialized = False
         self._p = defaults
 
-        self.register_variable(Real("tau_in", causality=Fmi2Causality.input,
-                                    variability=Fmi2Variability.continuous, description="motor torque",
-                                    getter=lambda: self.tau_in, setter=self._set_tau))
+        tau = Real("tau_in", causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
+                   description="motor torque", getter=lambda: self.tau_in, setter=self._set_tau)
+        self.register_variable(tau)
+        self._tau_vr = tau.value_reference
+        #: value reference of each output -> index of the state it shows (for get_real)
+        self._output_index = {}
         for i, (name, text) in enumerate(zip(model.STATE_NAMES, STATE_DESCRIPTIONS)):
-            self.register_variable(Real(name, causality=Fmi2Causality.output,
-                                        variability=Fmi2Variability.continuous, description=text,
-                                        getter=lambda i=i: self._state(i)))
-        self.register_variable(Real("y", causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
-                                    description="paper output y = omega_motor", getter=lambda: self._state(3)))
+            var = Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                       description=text, getter=lambda i=i: self._state(i))
+            self.register_variable(var)
+            self._output_index[var.value_reference] = i
+        y = Real("y", causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                 description="paper output y = omega_motor", getter=lambda: self._state(3))
+        self.register_variable(y)
+        self._output_index[y.value_reference] = 3
+        #: the outputs in their order (the six states, then y): what a master reads every step
+        self._output_vrs = list(self._output_index)
         for name, (_, text) in model.PARAMETER_INFO.items():
             self.register_variable(Real(name, description=text, **_PARAM,
                                         getter=lambda n=name: self.par[n],
@@ -67,6 +75,26 @@ class ArmPlant(Fmi2Slave):
                                        "substeps per communication step"))
 
     # -- variable access -------------------------------------------------------------------------
+    # pythonfmu's get_real/set_real look every value reference up, check its type and call its
+    # getter or setter. The master's per-step calls (the outputs, tau_in) take a direct path with
+    # the same result; anything else goes the generic way, with its errors (KeyError for an
+    # unknown value reference, TypeError for a non-Real one).
+    def get_real(self, vrs):
+        x = self.x if self.initialized else self.x0
+        if vrs == self._output_vrs:
+            return [x[0], x[1], x[2], x[3], x[4], x[5], x[3]]  # y = omega_motor
+        index = self._output_index
+        try:
+            return [x[index[vr]] for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        if len(vrs) == 1 and vrs[0] == self._tau_vr:
+            self.tau_in = values[0]
+        else:
+            super().set_real(vrs, values)
+
     def _state(self, i: int) -> float:
         return self.x[i] if self.initialized else self.x0[i]
 
@@ -120,7 +148,7 @@ class ArmPlant(Fmi2Slave):
         except (ArithmeticError, ValueError) as e:
             self.log(f"ArmPlant: integration failed at t = {current_time:g} s: {e}", status=Fmi2Status.error)
             return False
-        if not all(math.isfinite(v) for v in x):
+        if not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5]) and not all(map(math.isfinite, x)):
             self.log(f"ArmPlant: state became non-finite at t = {current_time:g} s", status=Fmi2Status.error)
             return False
         self.x, self.h_next = x, h_next
