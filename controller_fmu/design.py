@@ -17,24 +17,15 @@ import cvxpy as cp
 import numpy as np
 
 from controller_fmu import lmi
+from controller_fmu.errors import DesignError, InfeasibleError, SolverFailure
 from controller_fmu.lmi import DesignOptions, LMIProblem
 from controller_fmu.tsmodel import Region, TSModel, build_ts_model
 from controller_fmu.verify import Verification, verify_design
 from plant_fmu.model import ArmParams
 
 FORMAT = "ts-pdc-design/1"
-
-
-class DesignError(Exception):
-    """A design request that cannot be answered; the message is one line for the user."""
-
-
-class InfeasibleError(DesignError):
-    pass
-
-
-class SolverFailure(DesignError):
-    pass
+__all__ = ["Design", "DesignError", "InfeasibleError", "SolverFailure", "load_design", "max_alpha", "save_design",
+           "synthesize"]
 
 
 @dataclass(frozen=True)

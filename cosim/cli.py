@@ -312,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from controller_fmu.design import DesignError
+    from controller_fmu.errors import DesignError  # not controller_fmu.design: that imports cvxpy
     from cosim.build import BuildError
 
     parser = build_parser()
