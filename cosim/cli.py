@@ -185,6 +185,8 @@ def cmd_run(args) -> int:
     from cosim.system import SystemError_
 
     say = (lambda *a, **k: None) if args.quiet else print
+    if not (math.isfinite(args.step) and args.step > 0 and math.isfinite(args.t_end) and args.t_end > 0):
+        raise CLIError(f"need --step > 0 and --t-end > 0 (s), got {args.step:g} and {args.t_end:g}")
     try:
         system = runner.assemble(args, say)
         sets = runner.parse_sets(args.set)
