@@ -20,7 +20,7 @@ from pythonfmu.enums import Fmi2Status
 
 from controller_fmu import pdc
 from controller_fmu.interface import gain_name
-from plant_fmu import model
+from plant_fmu import guards, model
 
 DESIGN_FILE = "tspdc_design.json"
 _PARAM = {"causality": Fmi2Causality.parameter, "variability": Fmi2Variability.fixed}
@@ -151,22 +151,18 @@ class TSPDCController(Fmi2Slave):
         return None
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self.refused:
-            self.log(self.refused, status=Fmi2Status.error)
-            return False
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            self.log(f"TSPDCController: step size must be > 0 s, got {step_size!r}", status=Fmi2Status.error)
+        problem = guards.step_refusal("TSPDCController", self.refused, step_size)
+        if problem:
+            self.log(problem, status=Fmi2Status.error)
             return False
         return self._compute(current_time)
 
     def _compute(self, t: float) -> bool:
         x, theta_ref = self.x, self.theta_ref
-        # one sum is finite exactly when every term is (or, rarely, when finite terms overflow it)
-        if not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5] + theta_ref):
-            for name, v in zip(_INPUT_NAMES, (*x, theta_ref)):
-                if not math.isfinite(v):
-                    self.log(f"TSPDCController: input {name} is {v!r} at t = {t:g} s", status=Fmi2Status.error)
-                    return False
+        bad = guards.non_finite_input(_INPUT_NAMES, (*x, theta_ref))
+        if bad:
+            self.log(f"TSPDCController: {bad} at t = {t:g} s", status=Fmi2Status.error)
+            return False
         z = pdc.premise_values(self.structure, self._p, x)
         inside = pdc.in_bounds(z, self.z_min, self.z_max)
         if self.in_region and not inside:

@@ -25,7 +25,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from controller_fmu.interface import gain_name
-from plant_fmu import model
+from plant_fmu import guards, model
 
 GAIN_FILE = "linctl_gain.json"
 _PARAM = {"causality": Fmi2Causality.parameter, "variability": Fmi2Variability.fixed}
@@ -95,19 +95,17 @@ class LinearController(Fmi2Slave):
         return None
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self.refused:
-            self.log(self.refused, status=Fmi2Status.error)
-            return False
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            self.log(f"LinearController: step size must be > 0 s, got {step_size!r}", status=Fmi2Status.error)
+        problem = guards.step_refusal("LinearController", self.refused, step_size)
+        if problem:
+            self.log(problem, status=Fmi2Status.error)
             return False
         return self._compute(current_time)
 
     def _compute(self, t: float) -> bool:
-        for name, v in zip(model.STATE_NAMES + ("theta_ref",), self.x + [self.theta_ref]):
-            if not math.isfinite(v):
-                self.log(f"LinearController: input {name} is {v!r} at t = {t:g} s", status=Fmi2Status.error)
-                return False
+        bad = guards.non_finite_input(model.STATE_NAMES + ("theta_ref",), (*self.x, self.theta_ref))
+        if bad:
+            self.log(f"LinearController: {bad} at t = {t:g} s", status=Fmi2Status.error)
+            return False
         r = self.theta_ref
         e = (self.x[0] - r, self.x[1] - r, self.x[2] - r, self.x[3], self.x[4], self.x[5])
         tau = 0.0

@@ -123,7 +123,7 @@ def build_plant(out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="armplant_") as tmp:
         script = _stage(Path(tmp), PLANT_DIR / "slave.py", "armplant_slave", "armplant_rt",
-                        [PLANT_DIR / n for n in ("model.py", "integrator.py", "interface.py")])
+                        [PLANT_DIR / n for n in ("model.py", "integrator.py", "interface.py", "guards.py")])
         fmu = _pythonfmu_build(script, Path(tmp) / "armplant_rt", [], out / "ArmPlant.fmu")
     defaults = asdict(ArmParams())
     defaults.update({name: info[1] for name, info in INTEGRATOR_PARAMETERS.items()})
@@ -137,7 +137,8 @@ def build_controller(design: dict, out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="tspdc_") as tmp:
         script = _stage(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt",
-                        [PLANT_DIR / "model.py", CONTROLLER_DIR / "pdc.py", CONTROLLER_DIR / "interface.py"])
+                        [PLANT_DIR / "model.py", PLANT_DIR / "guards.py", CONTROLLER_DIR / "pdc.py",
+                         CONTROLLER_DIR / "interface.py"])
         design_file = Path(tmp) / "tspdc_design.json"
         design_file.write_text(json.dumps(design, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], out / "TSPDCController.fmu")

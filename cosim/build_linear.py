@@ -183,7 +183,7 @@ def build_linear_controller(K, out_dir: str | Path, info: dict | None = None) ->
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="linctl_") as tmp:
         script = _stage(Path(tmp), LIN_DIR / "slave.py", "linctl_slave", "linctl_rt",
-                        [PLANT_DIR / "model.py", CONTROLLER_DIR / "interface.py"])
+                        [PLANT_DIR / "model.py", PLANT_DIR / "guards.py", CONTROLLER_DIR / "interface.py"])
         gain_file = Path(tmp) / GAIN_FILE
         gain_file.write_text(json.dumps({"format": "linctl-gain/1", "K": gains, **(info or {})}, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "linctl_rt", [gain_file], out / FMU_NAME)

@@ -14,7 +14,7 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from plant_fmu import integrator, model
+from plant_fmu import guards, integrator, model
 from plant_fmu.interface import INTEGRATOR_PARAMETERS, STATE_DESCRIPTIONS
 
 _PARAM = {"causality": Fmi2Causality.parameter, "variability": Fmi2Variability.fixed}
@@ -127,15 +127,11 @@ class ArmPlant(Fmi2Slave):
         return None
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self.refused:
-            self.log(self.refused, status=Fmi2Status.error)
-            return False
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            self.log(f"ArmPlant: step size must be > 0 s, got {step_size!r}", status=Fmi2Status.error)
-            return False
-        if not math.isfinite(self.tau_in):
-            self.log(f"ArmPlant: input tau_in is {self.tau_in!r} at t = {current_time:g} s",
-                     status=Fmi2Status.error)
+        problem = guards.step_refusal("ArmPlant", self.refused, step_size)
+        if problem is None and (bad := guards.non_finite_input(("tau_in",), (self.tau_in,))):
+            problem = f"ArmPlant: {bad} at t = {current_time:g} s"
+        if problem:
+            self.log(problem, status=Fmi2Status.error)
             return False
         try:
             if self.fixed_substeps > 0:
