@@ -19,7 +19,7 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
-from scipy.integrate import solve_ivp
+from zoh import fmu_zoh, rough_torque, scipy_zoh
 
 from controller_fmu.lmi import PAPER_X0
 from cosim.build import BuildError
@@ -55,9 +55,6 @@ def paper_torque(default_design) -> np.ndarray:
     return simulate_sampled(default_design, PAPER_X0, t_end=1.0).tau[:-1]
 
 
-def rough_torque(n: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    return 2.0 * np.sin(np.arange(n) * 8e-3) + rng.normal(0.0, 1.0, n)
 
 
 def smooth_torque(n: int, h: float) -> np.ndarray:
@@ -65,24 +62,8 @@ def smooth_torque(n: int, h: float) -> np.ndarray:
     return 0.6 * np.sin(2 * np.pi * 1.5 * t) + 0.25 * np.cos(2 * np.pi * 4.0 * t)
 
 
-def scipy_zoh(p: ArmParams, x0, torques, h, rtol=1e-10, atol=1e-12) -> np.ndarray:
-    """Independent reference: solve_ivp over each hold interval."""
-    x = np.array(x0, dtype=float)
-    out = [x]
-    for u in torques:
-        x = solve_ivp(lambda t, y, u=u: model.derivatives(p, y, u), (0.0, h), x, method="DOP853",
-                      rtol=rtol, atol=atol).y[:, -1]
-        out.append(x)
-    return np.array(out)
 
 
-def fmu_zoh(plant: Component, torques, h: float, t0: float = 0.0) -> np.ndarray:
-    out = [plant.get(STATE_NAMES)]
-    for k, u in enumerate(torques):
-        plant.set({"tau_in": float(u)})
-        plant.step(t0 + k * h, h)
-        out.append(plant.get(STATE_NAMES))
-    return np.array(out)
 
 
 def start_values(x0, **extra) -> dict:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
-from scipy.integrate import solve_ivp
+from zoh import fmu_zoh, rough_torque, scipy_zoh
 
 from controller_fmu.lmi import PAPER_X0
 from cosim.build import runtime_sources
@@ -20,35 +20,12 @@ from plant_fmu import model
 from plant_fmu.model import STATE_NAMES, ArmParams
 
 
-def scipy_zoh(p: ArmParams, x0, torques, h, rtol=1e-10, atol=1e-12):
-    """Independent reference: solve_ivp over each hold interval."""
-    x = np.array(x0, dtype=float)
-    out = [x]
-    for u in torques:
-        x = solve_ivp(lambda t, y, u=u: model.derivatives(p, y, u), (0.0, h), x, method="DOP853",
-                      rtol=rtol, atol=atol).y[:, -1]
-        out.append(x)
-    return np.array(out)
-
-
-def fmu_zoh(plant, torques, h, t0=0.0):
-    out = [plant.get(STATE_NAMES)]
-    for k, u in enumerate(torques):
-        plant.set({"tau_in": float(u)})
-        plant.step(t0 + k * h, h)
-        out.append(plant.get(STATE_NAMES))
-    return np.array(out)
-
-
 @pytest.fixture(scope="module")
 def closed_loop_torque(default_design):
     """The torque sequence of the paper scenario (1 s at h = 1e-3), from the reference loop."""
     return simulate_sampled(default_design, PAPER_X0, t_end=1.0).tau[:-1]
 
 
-def rough_torque(n, seed=0):
-    rng = np.random.default_rng(seed)
-    return 2.0 * np.sin(np.arange(n) * 8e-3) + rng.normal(0.0, 1.0, n)
 
 
 @pytest.mark.parametrize("which", ["closed_loop", "rough"])

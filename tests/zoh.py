@@ -1,0 +1,35 @@
+"""Zero-order-hold runs shared by the plant tests: scipy reference, FMU stepping, torques."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from plant_fmu import model
+from plant_fmu.model import STATE_NAMES, ArmParams
+
+
+def scipy_zoh(p: ArmParams, x0, torques, h, rtol=1e-10, atol=1e-12) -> np.ndarray:
+    """Independent reference: solve_ivp over each hold interval."""
+    x = np.array(x0, dtype=float)
+    out = [x]
+    for u in torques:
+        x = solve_ivp(lambda t, y, u=u: model.derivatives(p, y, u), (0.0, h), x, method="DOP853",
+                      rtol=rtol, atol=atol).y[:, -1]
+        out.append(x)
+    return np.array(out)
+
+
+def fmu_zoh(plant, torques, h: float, t0: float = 0.0) -> np.ndarray:
+    """States of a plant Component stepped with the held torques."""
+    out = [plant.get(STATE_NAMES)]
+    for k, u in enumerate(torques):
+        plant.set({"tau_in": float(u)})
+        plant.step(t0 + k * h, h)
+        out.append(plant.get(STATE_NAMES))
+    return np.array(out)
+
+
+def rough_torque(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return 2.0 * np.sin(np.arange(n) * 8e-3) + rng.normal(0.0, 1.0, n)
