@@ -115,7 +115,8 @@ def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[
     z_max = [float(p["z_max"]) for p in design["premises"]]
     p_ctrl = model.ArmParams(**design["params"])
     p_plant = model.ArmParams()
-    rtol, atol, max_substep = (INTEGRATOR_PARAMETERS[k][1] for k in ("rtol", "atol", "max_substep"))
+    tolerances = [INTEGRATOR_PARAMETERS[k][1] for k in ("rtol", "atol", "atol_omega", "max_substep")]
+    max_substep = tolerances[-1]
     premise_values, in_bounds, rule_weights, pdc_torque = (pdc.premise_values, pdc.in_bounds, pdc.rule_weights,
                                                            pdc.pdc_torque)
     advance = integrator.dopri_advance
@@ -136,7 +137,7 @@ def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[
         row += x  # the inputs used on [t_k, t_k+1): the controller's, then the plant's
         row.append(tau)
         rows.append(row)
-        x, h_next, _ = advance(p_plant, x, tau, h, h_next, rtol, atol, max_substep)
+        x, h_next, _ = advance(p_plant, x, tau, h, h_next, *tolerances)
     loop = time.perf_counter() - start
     rows.append([n * h, tau, *w, float(inside), *x, x[3], *rows[-1][-7:]])
     return loop, rows, x
@@ -190,14 +191,15 @@ def main(argv=None) -> int:
 def _run(fmus: Path, args) -> int:
     python, c_plant = _system(fmus, "ArmPlant.fmu"), _system(fmus, "ArmPlantC.fmu")
     steps = (1e-3,) if args.quick else (1e-3, 1e-4)
-    variant = {"rtol": 1e-8, "atol": 1e-10}
+    # the velocity tolerance as tight as the angle one (the default before atol_omega existed)
+    variant = {"atol_omega": 1e-11}
     specs = []  # (label, key, h, one run)
     for h in steps:
         gs = "gauss-seidel"
         specs += [("(a) cosim, Python FMUs, Gauss-Seidel", "a", h, partial(once_cosim, python, h, gs, X0_PAPER)),
                   ("(b) cosim, C plant FMU, Gauss-Seidel", "b", h, partial(once_cosim, c_plant, h, gs, X0_PAPER)),
                   ("(d) in-process, no FMI, Gauss-Seidel", "d", h, partial(once_in_process, fmus, h))]
-    specs.append((f"(a') as (a), plant rtol={variant['rtol']:g}, atol={variant['atol']:g}", "a'", 1e-3,
+    specs.append((f"(a') as (a), plant atol_omega={variant['atol_omega']:g} rad/s", "a'", 1e-3,
                   partial(once_cosim, python, 1e-3, "gauss-seidel", {"plant": {**X0_PAPER["plant"], **variant}})))
     with tempfile.TemporaryDirectory(prefix="bench_libcosim_") as tmp:
         have_libcosim = False
@@ -271,7 +273,8 @@ def _run(fmus: Path, args) -> int:
     print(f"\n(a) and (d) end at the same theta_arm bit for bit: {'yes' if same else 'NO'}")
     accuracy = None
     if not args.quick:
-        accuracy = {"default": plant_accuracy(fmus, {}), "rtol=1e-8, atol=1e-10": plant_accuracy(fmus, variant)}
+        accuracy = {"default": plant_accuracy(fmus, {}),
+                    ", ".join(f"{k}={v:g}" for k, v in variant.items()): plant_accuracy(fmus, variant)}
         print("ArmPlant.fmu max angle error over 1 s of the paper torque vs solve_ivp (rtol 1e-10): "
               + ", ".join(f"{k}: {v:.3g} rad" for k, v in accuracy.items()) + " (bound 1e-8 rad)")
     rtf_a = T_END / (us("a", 1e-3) * 1e-6 * round(T_END / 1e-3))

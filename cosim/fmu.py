@@ -116,7 +116,11 @@ class Component:
     # argument through argtypes; these bind the value references and the arrays once and call
     # the FMU's functions directly. Status and log are checked exactly as by :meth:`call`.
     def _raw(self, function: str):
-        fn = self.slave.dll[function]  # a fresh function pointer, without fmpy's argtypes
+        # A fresh function pointer without fmpy's argtypes, through a PyDLL view of the same
+        # library: the GIL stays held over the call, so an FMU that runs Python (pythonfmu)
+        # re-enters it instead of re-acquiring it (~0.4 us of a 1.3 us getReal), and a C FMU
+        # runs as it would. A master calling from one thread loses nothing by it.
+        fn = ctypes.PyDLL(self.slave.dll._name, handle=self.slave.dll._handle)[function]
         fn.restype = ctypes.c_int
         return fn
 

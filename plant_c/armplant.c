@@ -127,15 +127,16 @@ static void dopri_stages(const Params *p, const double x[N_STATES], double u, do
 #define MAX_ATTEMPTS 20000 /* integrator.py::MAX_ATTEMPTS */
 
 /* Error-controlled Dormand-Prince 5(4) with FSAL over [0, h] (integrator.py::dopri_advance).
- * x is advanced in place; *h_next receives the step to try next. Returns 0, or -1 on step size
+ * x is advanced in place; *h_next receives the step to try first next time (the proposal after the
+ * first accepted step, as in Python). Returns 0, or -1 on step size
  * underflow, -2 after MAX_ATTEMPTS steps (x is then partly advanced: callers pass a copy). Python's min/max keep their first
  * argument on ties and NaN; the comparisons below are written to do the same. */
 static int dopri_advance(const Params *p, double x[N_STATES], double u, double h, double h_try, double rtol,
-                         double atol, double max_substep, double *h_next)
+                         double atol, double atol_omega, double max_substep, double *h_next)
 {
     double k1[N_STATES], k7[N_STATES], x_new[N_STATES], e[N_STATES];
     double t = 0.0, step = h_try;
-    int i, attempts = 0;
+    int i, attempts = 0, proposed = 0; /* proposed: *h_next holds the first accepted step's proposal */
     derivatives(p, x, u, k1);
     if (max_substep < step) step = max_substep;
     if (h < step) step = h;
@@ -147,7 +148,7 @@ static int dopri_advance(const Params *p, double x[N_STATES], double u, double h
         dopri_stages(p, x, u, hh, k1, k7, x_new, e);
         for (i = 0; i < N_STATES; ++i) {
             const double a = fabs(x[i]), b = fabs(x_new[i]);
-            const double q = e[i] / (atol + rtol * (b > a ? b : a));
+            const double q = e[i] / ((i < 3 ? atol : atol_omega) + rtol * (b > a ? b : a));
             sum += q * q;
         }
         err = sqrt(sum / 6.0);
@@ -162,16 +163,19 @@ static int dopri_advance(const Params *p, double x[N_STATES], double u, double h
             t = last ? h : t + hh;
             memcpy(x, x_new, sizeof x_new);
             memcpy(k1, k7, sizeof k7);
-            if (!last || hh == step) {
-                const double s = hh * factor;
-                step = (max_substep < s) ? max_substep : s;
+            const double s = hh * factor;
+            const double proposal = (max_substep < s) ? max_substep : s;
+            if (!last || hh == step) step = proposal;
+            if (!proposed) {
+                *h_next = proposal;
+                proposed = 1;
             }
         } else {
             step = hh * ((MIN_FACTOR > factor) ? MIN_FACTOR : factor);
             if (step < 1e-14) return -1;
         }
     }
-    *h_next = step;
+    if (!proposed) *h_next = step;
     return 0;
 }
 
@@ -197,7 +201,7 @@ typedef struct {
     Params par;
     double x0[N_STATES];
     double x[N_STATES];
-    double rtol, atol, max_substep;
+    double rtol, atol, atol_omega, max_substep;
     fmi2Integer fixed_substeps;
     double tau_in;
     double h_next;
@@ -253,6 +257,7 @@ static void default_state(PlantState *s)
     s->x0[5] = START_omega_arm_0;
     s->rtol = START_rtol;
     s->atol = START_atol;
+    s->atol_omega = START_atol_omega;
     s->max_substep = START_max_substep;
     s->fixed_substeps = START_fixed_substeps;
     s->tau_in = START_tau_in;
@@ -387,8 +392,8 @@ static int check_parameters(const PlantState *s, char *msg, size_t n)
 {
     char r[40];
     size_t i;
-    const double opts[3] = {s->rtol, s->atol, s->max_substep};
-    const char *const opt_names[3] = {"rtol", "atol", "max_substep"};
+    const double opts[4] = {s->rtol, s->atol, s->atol_omega, s->max_substep};
+    const char *const opt_names[4] = {"rtol", "atol", "atol_omega", "max_substep"};
     for (i = 0; i < N_PARAMS; ++i) {
         const double v = *(const double *)((const char *)&s->par + PARAMS[i].offset);
         py_repr(v, r, sizeof r);
@@ -412,7 +417,7 @@ static int check_parameters(const PlantState *s, char *msg, size_t n)
             return 1;
         }
     }
-    for (i = 0; i < 3; ++i) {
+    for (i = 0; i < 4; ++i) {
         if (!(isfinite(opts[i]) && opts[i] > 0.0)) {
             py_repr(opts[i], r, sizeof r);
             snprintf(msg, n, "parameter %s must be > 0, got %s", opt_names[i], r);
@@ -518,7 +523,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
     Instance *c = (Instance *)comp;
-    (void)toleranceDefined; /* the integrator tolerances are the parameters rtol and atol */
+    (void)toleranceDefined; /* the integrator tolerances are the parameters rtol, atol, atol_omega */
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
@@ -625,6 +630,7 @@ static double *real_slot(PlantState *s, fmi2ValueReference vr)
     case VR_omega_arm_0: return &s->x0[5];
     case VR_rtol: return &s->rtol;
     case VR_atol: return &s->atol;
+    case VR_atol_omega: return &s->atol_omega;
     case VR_max_substep: return &s->max_substep;
     default: return NULL;
     }
@@ -930,7 +936,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
         rk4_advance(&s->par, x, s->tau_in, communicationStepSize, (int)s->fixed_substeps);
     } else {
         const int rc = dopri_advance(&s->par, x, s->tau_in, communicationStepSize, s->h_next, s->rtol,
-                                     s->atol, s->max_substep, &h_next);
+                                     s->atol, s->atol_omega, s->max_substep, &h_next);
         if (rc == -1) {
             log_msg(c, fmi2Error, MODEL ": integration failed at t = %g s: integrator step size underflow",
                     currentCommunicationPoint);

@@ -44,8 +44,9 @@ def dopri_advance(
     tau_in: float,
     h: float,
     h_try: float,
-    rtol: float = 1e-10,
-    atol: float = 1e-12,
+    rtol: float,
+    atol: float,
+    atol_omega: float,
     max_substep: float = math.inf,
 ) -> tuple[list[float], float, int]:
     """Advance x by h (s) at constant torque with error control.
@@ -54,15 +55,18 @@ def dopri_advance(
     ----------
     h_try : float
         First internal step to try (s), normally the one returned by the previous call.
-    rtol, atol : float
-        Tolerances of the mixed error norm per state entry (atol in rad, rad/s).
+    rtol : float
+        Relative tolerance of the mixed error norm (per state entry).
+    atol, atol_omega : float
+        Absolute tolerances on the three angles (rad) and on the three angular velocities (rad/s).
     max_substep : float
         Upper bound on an internal step (s).
 
     Returns
     -------
     x_new, h_next, n_evals : list of 6 floats, float, int
-        State at the end of the step, step size to try next, derivative evaluations.
+        State at the end of the step, step size to try first in the next call (the proposal
+        after this call's first accepted step), derivative evaluations.
 
     Notes
     -----
@@ -71,8 +75,13 @@ def dopri_advance(
     :func:`plant_fmu.model.accelerations`. Every entry is computed with the floating-point
     operations, in the order, of the textbook vector form (stage k_j, state entry i):
     ``y_i = x_i + h·(a_j1·k1_i + a_j2·k2_i + …)``, error ``h·Σ e_j·k_j,i``, and the RMS norm
-    ``sqrt(Σ_i q_i·q_i / 6)`` with ``q_i = err_i / (atol + rtol·max(|x_i|, |x_new,i|))`` summed
-    for i = 0…5; plant_c/armplant.c does the same operations.
+    ``sqrt(Σ_i q_i·q_i / 6)`` with ``q_i = err_i / (atol_i + rtol·max(|x_i|, |x_new,i|))`` summed
+    for i = 0…5 (atol_i = atol for the angles, atol_omega for the velocities);
+    plant_c/armplant.c does the same operations.
+
+    Why a separate velocity tolerance: near rest the friction curve is stiff (≈ −1270 1/s for
+    |ωm| < v_eps) and a tight absolute bound on the velocities forces steps far shorter than
+    the angles need; docs/fmus.md has the measured trade-off.
     """
     # the tableau as locals (LOAD_FAST in the hot loop)
     (A21, A31, A32, A41, A42, A43, A51, A52, A53, A54, A61, A62, A63, A64, A65, A71, A73, A74, A75, A76,
@@ -86,6 +95,11 @@ def dopri_advance(
     t, n_evals = 0.0, 1
     step = min(h_try, max_substep, h)
     attempts = 0
+    # The step proposed after the first accepted step is the one returned: every call starts
+    # at a torque jump, which stirs up the fast friction mode, so the next call's first step
+    # meets the same transient (the proposal at the end, after it has decayed, fails there on
+    # about one call in five).
+    h_next = None
     while h - t > 1e-15 * h:
         attempts += 1
         if attempts > MAX_ATTEMPTS:
@@ -161,17 +175,17 @@ def dopri_advance(
         e = hh * (E1 * a1 + E3 * a3 + E4 * a4 + E5 * a5 + E6 * a6 + E7 * a7)
         a = x3 if x3 >= 0.0 else -x3
         b = n3 if n3 >= 0.0 else -n3
-        q = e / (atol + rtol * (b if b > a else a))
+        q = e / (atol_omega + rtol * (b if b > a else a))
         s += q * q
         e = hh * (E1 * b1 + E3 * b3 + E4 * b4 + E5 * b5 + E6 * b6 + E7 * b7)
         a = x4 if x4 >= 0.0 else -x4
         b = n4 if n4 >= 0.0 else -n4
-        q = e / (atol + rtol * (b if b > a else a))
+        q = e / (atol_omega + rtol * (b if b > a else a))
         s += q * q
         e = hh * (E1 * c1 + E3 * c3 + E4 * c4 + E5 * c5 + E6 * c6 + E7 * c7)
         a = x5 if x5 >= 0.0 else -x5
         b = n5 if n5 >= 0.0 else -n5
-        q = e / (atol + rtol * (b if b > a else a))
+        q = e / (atol_omega + rtol * (b if b > a else a))
         s += q * q
         err = math.sqrt(s / 6.0)
         factor = _MAX_FACTOR if err == 0.0 else min(_MAX_FACTOR, max(_MIN_FACTOR, _SAFETY * err ** -0.2))
@@ -179,10 +193,13 @@ def dopri_advance(
             t = h if last else t + hh
             x0, x1, x2, x3, x4, x5 = n0, n1, n2, n3, n4, n5
             a1, b1, c1 = a7, b7, c7
+            proposal = min(hh * factor, max_substep)
             if not last or hh == step:
-                step = min(hh * factor, max_substep)
+                step = proposal
+            if h_next is None:
+                h_next = proposal
         else:
             step = hh * max(factor, _MIN_FACTOR)
             if step < 1e-14:
                 raise ArithmeticError("integrator step size underflow")
-    return [x0, x1, x2, x3, x4, x5], step, n_evals
+    return [x0, x1, x2, x3, x4, x5], step if h_next is None else h_next, n_evals

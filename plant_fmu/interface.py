@@ -29,7 +29,8 @@ STATE_DESCRIPTIONS = (
 #: Integrator settings of the plant FMU: name -> (unit, default, description).
 INTEGRATOR_PARAMETERS = {
     "rtol": ("1", 1e-9, "relative tolerance of the error-controlled Dormand-Prince 5(4) integrator"),
-    "atol": ("1", 1e-11, "absolute tolerance of the integrator (rad, rad/s)"),
+    "atol": ("rad", 1e-11, "absolute tolerance of the integrator on the angles"),
+    "atol_omega": ("rad/s", 3e-10, "absolute tolerance of the integrator on the angular velocities"),
     "max_substep": ("s", 1e-3, "largest internal integration step"),
 }
 

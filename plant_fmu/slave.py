@@ -138,9 +138,10 @@ class ArmPlant(Fmi2Slave):
                 x, h_next = integrator.rk4_advance(self._p, self.x, self.tau_in, step_size,
                                                    self.fixed_substeps), self.h_next
             else:
+                opt = self.opt
                 x, h_next, _ = integrator.dopri_advance(
                     self._p, self.x, self.tau_in, step_size, self.h_next,
-                    self.opt["rtol"], self.opt["atol"], self.opt["max_substep"])
+                    opt["rtol"], opt["atol"], opt["atol_omega"], opt["max_substep"])
         except (ArithmeticError, ValueError) as e:
             self.log(f"ArmPlant: integration failed at t = {current_time:g} s: {e}", status=Fmi2Status.error)
             return False

@@ -122,6 +122,7 @@ def test_c_and_python_plants_agree_and_match_solve_ivp(component, plant_path, c_
 INTEGRATOR_OPTIONS = {
     "rtol": {"rtol": 1e-6},
     "atol": {"atol": 1e-7, "rtol": 1e-5},
+    "atol_omega": {"atol_omega": 1e-6, "rtol": 1e-5},
     "max_substep": {"max_substep": 1e-4},
     "fixed_substeps": {"fixed_substeps": 3},
 }
@@ -228,7 +229,7 @@ def test_archive_layout_and_sources(c_plant_path):
         header = z.read("sources/armplant_vars.h").decode()
     guid = read_model_description(str(c_plant_path)).guid
     assert f'#define ARMPLANT_GUID "{guid}"' in header
-    assert "#define START_J_motor 0.0063" in header and "#define VR_fixed_substeps 30u" in header
+    assert "#define START_J_motor 0.0063" in header and "#define VR_fixed_substeps 31u" in header
 
 
 def test_declared_source_files_build_with_fmpy(component, c_plant_path, tmp_path):
@@ -303,7 +304,8 @@ def test_non_finite_input_is_an_error_and_leaves_the_state(component, plant_path
 @pytest.mark.parametrize("name, value", [("J_motor", 0.0), ("J_arm", -0.013), ("d_gb", -1.0), ("F_c", -1e-3),
                                          ("v_s", 0.0), ("v_eps", 0.0), ("K_arm", math.nan), ("k_gb3", math.inf),
                                          ("theta_arm_0", math.inf), ("omega_gear_0", math.nan), ("rtol", 0.0),
-                                         ("atol", math.nan), ("max_substep", -1e-3), ("fixed_substeps", -1)])
+                                         ("atol", math.nan), ("atol_omega", -1e-9), ("max_substep", -1e-3),
+                                         ("fixed_substeps", -1)])
 def test_non_physical_parameters_refuse_to_initialize(component, plant_path, c_plant_path, name, value):
     python = _python_message(component, plant_path, {name: value})
     plant = component(c_plant_path)  # created last: fmpy's logger proxy reports to the newest instance

@@ -26,11 +26,11 @@ from plant_fmu.slave import ArmPlant
 # --------------------------------------------------------------------------- integrator
 
 
-def _vector_dopri(p, x, u, h, h_try, rtol, atol, max_substep):
+def _vector_dopri(p, x, u, h, h_try, rtol, atol, atol_omega, max_substep):
     """Dormand–Prince 5(4) written with lists over the state, as in the textbook."""
     A, E, f = integrator._A, integrator._E, model.derivatives
     t, n_evals, k1 = 0.0, 1, f(p, x, u)
-    step = min(h_try, max_substep, h)
+    step, h_next = min(h_try, max_substep, h), None
     while h - t > 1e-15 * h:
         last = step >= h - t
         hh = h - t if last else step
@@ -43,19 +43,21 @@ def _vector_dopri(p, x, u, h, h_try, rtol, atol, max_substep):
         n_evals += 6
         e = [hh * sum_in_order([E[m] * ks[m][i] for m in range(7) if E[m] != 0.0]) for i in range(6)]
         s = 0.0
-        for ei, a, b in zip(e, x, x_new):
-            q = ei / (atol + rtol * max(abs(a), abs(b)))
+        for ei, a, b, abs_tol in zip(e, x, x_new, [atol] * 3 + [atol_omega] * 3):
+            q = ei / (abs_tol + rtol * max(abs(a), abs(b)))
             s += q * q
         err = math.sqrt(s / 6.0)
         factor = 5.0 if err == 0.0 else min(5.0, max(0.2, 0.9 * err ** -0.2))
         if err <= 1.0:
             t = h if last else t + hh
             x, k1 = x_new, ks[6]
+            if h_next is None:
+                h_next = min(hh * factor, max_substep)
             if not last or hh == step:
                 step = min(hh * factor, max_substep)
         else:
             step = hh * max(factor, 0.2)
-    return x, step, n_evals
+    return x, h_next, n_evals
 
 
 def sum_in_order(terms):
@@ -73,7 +75,7 @@ def test_unrolled_dormand_prince_is_the_vector_form_bit_for_bit():
              rng.gauss(0, 1)]
         u, h = rng.gauss(0, 2), rng.choice([1e-3, 1e-4, 4.7e-3, 2.5e-4])
         h_try = h * rng.choice([0.05, 0.3, 1.0, 7.0])
-        tol = rng.choice([(1e-9, 1e-11), (1e-6, 1e-8), (1e-11, 1e-13)])
+        tol = rng.choice([(1e-9, 1e-11, 3e-10), (1e-6, 1e-8, 1e-8), (1e-11, 1e-13, 1e-12), (1e-9, 1e-10, 1e-12)])
         got = integrator.dopri_advance(p, x, u, h, h_try, *tol, 1e-3)
         assert got == _vector_dopri(p, x, u, h, h_try, *tol, 1e-3)
 
