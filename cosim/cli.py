@@ -224,7 +224,9 @@ def cmd_run(args) -> int:
                            ("peak_torque_Nm", "peak motor torque [N.m]")):
             say(f"{label:28s}{PAPER_RESULTS[key]:12.4g}{summary[key]:12.4g}")
         say(f"{'wall time [s]':28s}{'':>12s}{summary['wall_time_s']:12.3g}"
-            f"   ({summary['steps_per_s']:.0f} steps/s, {summary['real_time_factor']:.2f} x real time)")
+            f"   (loading and stepping the FMUs, {summary['real_time_factor']:.1f} x real time)")
+        say(f"{'  of which the steps [s]':28s}{'':>12s}{summary['loop_time_s']:12.3g}"
+            f"   ({summary['loop_real_time_factor']:.1f} x real time, the rows streamed to disk as they go)")
     if result.error:
         print(f"error: the run stopped at t = {result.rows[-1][0] if result.rows else 0:g} s: {result.error}",
               file=sys.stderr)

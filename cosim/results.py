@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -14,20 +15,25 @@ from cosim.master import Result
 from cosim.metrics import summarize
 
 
-class CsvSink:
-    """Writes trajectory.csv row by row, flushed now and then, for runs that may crash."""
+class RowSink:
+    """Streams the rows of a run as raw float64 to ``path``, flushed now and then, for runs that
+    may crash: what is left is every row up to the last flush (:func:`read_rows`).
+
+    About 0.5 µs a row where formatting CSV costs ~35 µs; the CSV is written once, after the run.
+    The column names go to ``path`` + ``.columns.json`` at :meth:`header`.
+    """
 
     def __init__(self, path: Path, flush_every: int = 200):
-        self.f = open(path, "w", newline="")
-        self.w = csv.writer(self.f, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n")
-        self.n, self.flush_every = 0, flush_every
+        self.path = Path(path)
+        self.f = open(self.path, "wb")
+        self.n, self.flush_every, self._pack = 0, flush_every, None
 
     def header(self, columns) -> None:
-        self.w.writerow(columns)
-        self.f.flush()
+        columns_path(self.path).write_text(json.dumps(list(columns)))
+        self._pack = struct.Struct(f"<{len(columns)}d").pack
 
     def row(self, values) -> None:
-        self.w.writerow(values)
+        self.f.write(self._pack(*values))
         self.n += 1
         if self.n % self.flush_every == 0:
             self.f.flush()
@@ -36,30 +42,27 @@ class CsvSink:
         self.f.close()
 
 
-def read_trajectory(path: Path) -> tuple[list[str], list[list[float]]]:
-    """Columns and rows of a trajectory.csv (complete rows only: a crash may cut the last one)."""
-    with open(path, newline="") as f:
-        reader = csv.reader(f, quoting=csv.QUOTE_NONNUMERIC)
-        try:
-            columns = [str(c) for c in next(reader)]
-        except StopIteration:
-            return [], []
-        rows = []
-        try:
-            for r in reader:
-                if len(r) == len(columns):
-                    rows.append([float(v) for v in r])
-        except (csv.Error, ValueError):
-            pass  # a line cut by a crash
-    return columns, rows
+def columns_path(path: Path) -> Path:
+    return path.with_name(path.name + ".columns.json")
+
+
+def read_rows(path: Path) -> tuple[list[str], list[list[float]]]:
+    """Columns and complete rows written by a :class:`RowSink` (a crash may cut the last row)."""
+    try:
+        columns = json.loads(columns_path(path).read_text())
+    except (OSError, ValueError):
+        return [], []
+    data = np.fromfile(path, dtype="<f8") if path.exists() else np.zeros(0)
+    n = len(data) // len(columns) if columns else 0
+    return columns, data[:n * len(columns)].reshape(n, len(columns)).tolist()
 
 
 def write_trajectory(result: Result, path: Path) -> Path:
     """CSV in the FMI cross-check style: "time" first, quoted names, one row per communication point."""
     with open(path, "w", newline="") as f:
-        w = csv.writer(f, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n")
-        w.writerow(result.columns)
-        w.writerows(result.rows)
+        csv.writer(f, quoting=csv.QUOTE_NONNUMERIC, lineterminator="\n").writerow(result.columns)
+        # what csv.writer writes for floats under QUOTE_NONNUMERIC (their repr), at 2/3 of its cost
+        f.writelines(",".join(map(repr, row)) + "\n" for row in result.rows)
     return path
 
 
@@ -108,6 +111,9 @@ def run_summary(result: Result, theta_ref: float = 0.0) -> dict:
         "wall_time_s": result.wall_time_s,
         "steps_per_s": steps / result.wall_time_s if result.wall_time_s > 0 else math.nan,
         "real_time_factor": (steps * result.step) / result.wall_time_s if result.wall_time_s > 0 else math.nan,
+        # the macro steps alone (with the rows recorded): no loading, instantiation or teardown
+        "loop_time_s": result.loop_time_s,
+        "loop_real_time_factor": (steps * result.step) / result.loop_time_s if result.loop_time_s > 0 else math.nan,
         "error": result.error,
         "warnings": result.warnings,
     })
