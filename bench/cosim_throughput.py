@@ -24,6 +24,7 @@ wall time). The real-time factor is simulated time / loop time.
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import shutil
@@ -88,9 +89,7 @@ def once_libcosim(ssd: Path, h: float, start: dict) -> dict:
     wall = time.perf_counter() - t
     if result.error:
         raise RuntimeError(f"libcosim run failed: {result.error}")
-    # run_libcosim's time-series observer has a bounded buffer: long runs come back without rows
-    return {"loop_s": result.wall_time_s, "run_s": wall,
-            "theta_arm_end": result.column("plant.theta_arm")[-1] if result.rows else math.nan}
+    return {"loop_s": result.wall_time_s, "run_s": wall, "theta_arm_end": result.column("plant.theta_arm")[-1]}
 
 
 def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[list[float]], list[float]]:
@@ -127,6 +126,7 @@ def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[
     z = premise_values(structure, p_ctrl, x)
     inside, w = in_bounds(z, z_min, z_max), rule_weights(z, z_min, z_max)
     tau = pdc_torque(w, gains, x, theta_ref)
+    gc.disable()  # as cosim.master.run does over its loop
     start = time.perf_counter()
     for k in range(n):
         row = [k * h, tau, *w, float(inside), *x, x[3]]  # outputs at t_k, as cosim records them
@@ -139,6 +139,7 @@ def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[
         rows.append(row)
         x, h_next, _ = advance(p_plant, x, tau, h, h_next, *tolerances)
     loop = time.perf_counter() - start
+    gc.enable()
     rows.append([n * h, tau, *w, float(inside), *x, x[3], *rows[-1][-7:]])
     return loop, rows, x
 
@@ -237,9 +238,7 @@ def _run(fmus: Path, args) -> int:
             fig.update({"run_s": statistics.median(r["run_s"] for r in rs), "run_runs_s": [r["run_s"] for r in rs]})
         if key.startswith("c") and "libcosim" in label:
             fig["note"] = ("loop_s is execution.step() (libcosim's initialization included); run_s adds loading "
-                           "the SSD and reading back the observer's time series"
-                           + ("; no rows came back (the observer's buffer)" if math.isnan(fig["theta_arm_end"])
-                              else ""))
+                           "the SSD and reading back the observer's time series")
         cases.append((label, key, h, fig))
 
     rows, figures = [], []

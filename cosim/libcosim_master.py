@@ -201,7 +201,9 @@ def run_libcosim(ssd_path: str | Path, t_end: float, step: float,
                     inputs.append((comp, c.end_connector))
                 else:
                     skipped.append(f"{comp}.{c.end_connector}")
-    observer = CosimObserver.create_time_series()
+    # sized for the whole run: the default buffer keeps only the latest samples, and a long
+    # run then came back without its first rows
+    observer = CosimObserver.create_time_series(buffer_size=n_steps + 2)
     execution.add_observer(observer)
     for comp, name in outputs + inputs:
         observer.start_time_series(index[comp], variables[comp][name].reference, CosimVariableType.REAL)

@@ -147,3 +147,15 @@ def test_wall_time(ssd, runs, capsys):
             n = len(lc.rows) - 1
             print(f"  {label:30s} {lc.wall_time_s:7.3f} s {n / lc.wall_time_s:8.0f} steps/s"
                   f"   {o.wall_time_s:7.3f} s {n / o.wall_time_s:8.0f} steps/s")
+
+
+def test_a_run_longer_than_the_observers_default_buffer_keeps_every_row(ssd):
+    """12 000 steps: libcosim's default time-series buffer holds fewer, and such a run once came
+    back without rows; the observer is now sized for the run."""
+    start = {c: dict(v) for c, v in PAPER_START.items()}
+    h, n = 2.5e-4, 12_000
+    theirs = run_libcosim(ssd, n * h, h, start_values=start)
+    ours = run(read_system(ssd), n * h, h, "jacobi", start_values=start)
+    assert theirs.error is None and len(theirs.rows) == len(ours.rows) == n + 1
+    assert theirs.rows[0][0] == 0.0 and theirs.rows[-1][0] == pytest.approx(n * h, abs=1e-12)
+    assert _maxdiff(ours, theirs, "plant.theta_arm") <= TOL
