@@ -112,8 +112,8 @@ def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[
     gains = [list(map(float, row)) for row in design["gains"]]
     z_min = [float(p["z_min"]) for p in design["premises"]]
     z_max = [float(p["z_max"]) for p in design["premises"]]
-    p_ctrl = model.ArmParams(**design["params"])
-    p_plant = model.ArmParams()
+    m_ctrl = model.bind(model.ArmParams(**design["params"]))
+    m_plant = model.bind(model.ArmParams())
     tolerances = [INTEGRATOR_PARAMETERS[k][1] for k in ("rtol", "atol", "atol_omega", "max_substep")]
     max_substep = tolerances[-1]
     premise_values, in_bounds, rule_weights, pdc_torque = (pdc.premise_values, pdc.in_bounds, pdc.rule_weights,
@@ -123,21 +123,21 @@ def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[
     rows: list[list[float]] = []
     theta_ref, x, h_next = 0.0, list(x0), max_substep
     # the controller FMU computes its law once when it leaves initialization
-    z = premise_values(structure, p_ctrl, x)
+    z = premise_values(structure, m_ctrl, x)
     inside, w = in_bounds(z, z_min, z_max), rule_weights(z, z_min, z_max)
     tau = pdc_torque(w, gains, x, theta_ref)
     gc.disable()  # as cosim.master.run does over its loop
     start = time.perf_counter()
     for k in range(n):
         row = [k * h, tau, *w, float(inside), *x, x[3]]  # outputs at t_k, as cosim records them
-        z = premise_values(structure, p_ctrl, x)
+        z = premise_values(structure, m_ctrl, x)
         inside = in_bounds(z, z_min, z_max)
         w = rule_weights(z, z_min, z_max)
         tau = pdc_torque(w, gains, x, theta_ref)
         row += x  # the inputs used on [t_k, t_k+1): the controller's, then the plant's
         row.append(tau)
         rows.append(row)
-        x, h_next, _ = advance(p_plant, x, tau, h, h_next, *tolerances)
+        x, h_next, _ = advance(m_plant, x, tau, h, h_next, *tolerances)
     loop = time.perf_counter() - start
     gc.enable()
     rows.append([n * h, tau, *w, float(inside), *x, x[3], *rows[-1][-7:]])

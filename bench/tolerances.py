@@ -55,11 +55,12 @@ def paper_controller() -> tuple[str, list, list[float], list[float]]:
 def closed_loop(p: model.ArmParams, controller, n: int, tol: dict) -> tuple[list[float], int]:
     """Torques of the paper scenario (Gauss–Seidel at 1 ms) and the plant's derivative evaluations."""
     structure, gains, z_min, z_max = controller
+    m = model.bind(p)
     x, h_next, torques, evals = list(X0_PAPER), MAX_SUBSTEP, [], 0
     for _ in range(n):
-        w = pdc.rule_weights(pdc.premise_values(structure, p, x), z_min, z_max)
+        w = pdc.rule_weights(pdc.premise_values(structure, m, x), z_min, z_max)
         torques.append(pdc.pdc_torque(w, gains, x, 0.0))
-        x, h_next, k = integrator.dopri_advance(p, x, torques[-1], 1e-3, h_next, tol["rtol"], tol["atol"],
+        x, h_next, k = integrator.dopri_advance(m, x, torques[-1], 1e-3, h_next, tol["rtol"], tol["atol"],
                                                 tol["atol_omega"], MAX_SUBSTEP)
         evals += k
     return torques, evals
@@ -77,7 +78,7 @@ def zoh_reference(p, x0, torques, h, rtol=1e-13, atol=1e-15) -> np.ndarray:
 def zoh_plant(p, x0, torques, h, tol: dict) -> tuple[np.ndarray, int]:
     x, h_next, out, evals = list(x0), MAX_SUBSTEP, [list(x0)], 0
     for u in torques:
-        x, h_next, k = integrator.dopri_advance(p, x, float(u), h, h_next, tol["rtol"], tol["atol"],
+        x, h_next, k = integrator.dopri_advance(model.bind(p), x, float(u), h, h_next, tol["rtol"], tol["atol"],
                                                 tol["atol_omega"], MAX_SUBSTEP)
         out.append(x)
         evals += k

@@ -15,14 +15,15 @@ STRUCTURES = {
 }
 
 
-def premise_values(structure: str, p: model.ArmParams, x) -> tuple[float, ...]:
-    """Premise variables of ``structure`` at state x (SI units).
+def premise_values(structure: str, m: model.BoundModel, x) -> tuple[float, ...]:
+    """Premise variables of ``structure`` at state x (SI units) for the plant ``m = model.bind(params)``.
 
     ``paper16``: z₁ = −K_gb/J_m, z₂ = K_gb/J_m, z₃ = −(d_gb + K_f)/J_m,
     z₄ = −(K_gb + K_arm)/J_g (1/s², 1/s, 1/s²). ``reduced4``: K_gb (N·m/rad), K_f (N·m·s/rad).
     """
-    K_gb = model.gearbox_stiffness(p, x[0] - x[1])
-    K_f = model.friction_secant(p, x[3])
+    K_gb = m.gearbox_stiffness(x[0] - x[1])
+    K_f = m.friction_secant(x[3])
+    p = m.params
     if structure == "paper16":
         return (
             -K_gb / p.J_motor,

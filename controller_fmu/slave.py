@@ -53,7 +53,7 @@ class TSPDCController(Fmi2Slave):
         self.tau_in = 0.0
         self.w = [1.0 / self.n_rules] * self.n_rules
         self.in_region = True
-        self._p = None
+        self._m = None  # model.bind(params) once initialized
 
         #: value reference -> index in self.x of the state inputs; of the outputs in [tau_in, *w]
         self._input_index, self._output_index = {}, {}
@@ -135,7 +135,7 @@ class TSPDCController(Fmi2Slave):
             self.refused = f"TSPDCController refuses to initialize: {problem}"
             self.log(self.refused, status=Fmi2Status.error)
             return
-        self._p = model.ArmParams(**self.par)
+        self._m = model.bind(model.ArmParams(**self.par))
         self._compute(0.0)
 
     def _check_design(self) -> str | None:
@@ -163,7 +163,7 @@ class TSPDCController(Fmi2Slave):
         if bad:
             self.log(f"TSPDCController: {bad} at t = {t:g} s", status=Fmi2Status.error)
             return False
-        z = pdc.premise_values(self.structure, self._p, x)
+        z = pdc.premise_values(self.structure, self._m, x)
         inside = pdc.in_bounds(z, self.z_min, self.z_max)
         if self.in_region and not inside:
             self.log(f"TSPDCController: premises left the designed region at t = {t:g} s "
@@ -181,7 +181,7 @@ class TSPDCController(Fmi2Slave):
         return {"x": list(self.x), "theta_ref": self.theta_ref, "tau_max": self.tau_max, "tau_in": self.tau_in,
                 "w": list(self.w), "in_region": self.in_region, "K": [list(r) for r in self.K],
                 "z_min": list(self.z_min), "z_max": list(self.z_max), "par": dict(self.par),
-                "initialized": self._p is not None, "refused": self.refused}
+                "initialized": self._m is not None, "refused": self.refused}
 
     def _set_fmu_state(self, state):
         self.x, self.theta_ref = list(state["x"]), float(state["theta_ref"])
@@ -190,4 +190,4 @@ class TSPDCController(Fmi2Slave):
         self.K = [list(r) for r in state["K"]]
         self.z_min[:], self.z_max[:] = state["z_min"], state["z_max"]
         self.par, self.refused = dict(state["par"]), str(state["refused"])
-        self._p = model.ArmParams(**self.par) if state["initialized"] else None
+        self._m = model.bind(model.ArmParams(**self.par)) if state["initialized"] else None

@@ -67,7 +67,7 @@ class TSModel:
         return self.A.shape[0]
 
     def premise_values(self, x) -> tuple[float, ...]:
-        return pdc.premise_values(self.structure, self.params, x)
+        return pdc.premise_values(self.structure, model.bind(self.params), x)
 
     def weights(self, x) -> np.ndarray:
         """Normalized rule weights at state x, shape (r,)."""
@@ -118,7 +118,7 @@ def premise_bounds(structure: str, p: ArmParams, region: Region):
     _, d_lo, _, d_hi = _extremes(lambda d: model.gearbox_stiffness(p, d), region.delta_max)
     _, w_lo, _, w_hi = _extremes(lambda w: model.friction_secant(p, w), region.omega_max)
     corners = [
-        pdc.premise_values(structure, p, (d, 0.0, 0.0, w, 0.0, 0.0))
+        pdc.premise_values(structure, model.bind(p), (d, 0.0, 0.0, w, 0.0, 0.0))
         for d in (d_lo, d_hi)
         for w in (w_lo, w_hi)
     ]

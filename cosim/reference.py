@@ -33,7 +33,7 @@ def pdc_law(design: Design, theta_ref: float = 0.0, tau_max: float = 0.0):
     gains = design.K.tolist()
 
     def weights(x):
-        return pdc.rule_weights(pdc.premise_values(ts.structure, ts.params, x), ts.z_min, ts.z_max)
+        return pdc.rule_weights(pdc.premise_values(ts.structure, model.bind(ts.params), x), ts.z_min, ts.z_max)
 
     def u(x):
         tau = pdc.pdc_torque(weights(x), gains, x, theta_ref)

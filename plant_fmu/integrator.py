@@ -30,16 +30,16 @@ _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 5.0
 MAX_ATTEMPTS = 20000
 
 
-def rk4_advance(p: model.ArmParams, x: list[float], tau_in: float, h: float, n_substeps: int) -> list[float]:
+def rk4_advance(m: model.BoundModel, x: list[float], tau_in: float, h: float, n_substeps: int) -> list[float]:
     """Advance x by h (s) with ``n_substeps`` equal RK4 substeps at constant torque."""
     hs = h / n_substeps
     for _ in range(n_substeps):
-        x = model.rk4_step(p, x, tau_in, hs)
+        x = model.rk4_step(m.params, x, tau_in, hs)
     return x
 
 
 def dopri_advance(
-    p: model.ArmParams,
+    m: model.BoundModel,
     x: list[float],
     tau_in: float,
     h: float,
@@ -53,6 +53,8 @@ def dopri_advance(
 
     Parameters
     ----------
+    m : plant_fmu.model.BoundModel
+        The plant, ``model.bind(params)``.
     h_try : float
         First internal step to try (s), normally the one returned by the previous call.
     rtol : float
@@ -72,7 +74,7 @@ def dopri_advance(
     -----
     Unrolled over the six scalar states (no list per stage): the rates of the angles are the
     velocities of the stage state, those of the velocities come from
-    :func:`plant_fmu.model.accelerations`. Every entry is computed with the floating-point
+    ``m.accelerations``. Every entry is computed with the floating-point
     operations, in the order, of the textbook vector form (stage k_j, state entry i):
     ``y_i = x_i + h·(a_j1·k1_i + a_j2·k2_i + …)``, error ``h·Σ e_j·k_j,i``, and the RMS norm
     ``sqrt(Σ_i q_i·q_i / 6)`` with ``q_i = err_i / (atol_i + rtol·max(|x_i|, |x_new,i|))`` summed
@@ -86,12 +88,12 @@ def dopri_advance(
     # the tableau as locals (LOAD_FAST in the hot loop)
     (A21, A31, A32, A41, A42, A43, A51, A52, A53, A54, A61, A62, A63, A64, A65, A71, A73, A74, A75, A76,
      E1, E3, E4, E5, E6, E7) = _TABLEAU
-    acc = model.accelerations
+    acc = m.accelerations
     x0, x1, x2, x3, x4, x5 = x
     u = tau_in
     # k1 = f(x): (x3, x4, x5, a1, b1, c1); after an accepted step k1 = k7 (FSAL), whose angle
     # rates are the velocities of the new x again.
-    a1, b1, c1 = acc(p, x0, x1, x2, x3, x4, x5, u)
+    a1, b1, c1 = acc(x0, x1, x2, x3, x4, x5, u)
     t, n_evals = 0.0, 1
     step = min(h_try, max_substep, h)
     attempts = 0
@@ -114,7 +116,7 @@ def dopri_advance(
         v20 = x3 + hh * (A21 * a1)
         v21 = x4 + hh * (A21 * b1)
         v22 = x5 + hh * (A21 * c1)
-        a2, b2, c2 = acc(p, p20, p21, p22, v20, v21, v22, u)
+        a2, b2, c2 = acc(p20, p21, p22, v20, v21, v22, u)
         # stage 3
         p30 = x0 + hh * (A31 * x3 + A32 * v20)
         p31 = x1 + hh * (A31 * x4 + A32 * v21)
@@ -122,7 +124,7 @@ def dopri_advance(
         v30 = x3 + hh * (A31 * a1 + A32 * a2)
         v31 = x4 + hh * (A31 * b1 + A32 * b2)
         v32 = x5 + hh * (A31 * c1 + A32 * c2)
-        a3, b3, c3 = acc(p, p30, p31, p32, v30, v31, v32, u)
+        a3, b3, c3 = acc(p30, p31, p32, v30, v31, v32, u)
         # stage 4
         p40 = x0 + hh * (A41 * x3 + A42 * v20 + A43 * v30)
         p41 = x1 + hh * (A41 * x4 + A42 * v21 + A43 * v31)
@@ -130,7 +132,7 @@ def dopri_advance(
         v40 = x3 + hh * (A41 * a1 + A42 * a2 + A43 * a3)
         v41 = x4 + hh * (A41 * b1 + A42 * b2 + A43 * b3)
         v42 = x5 + hh * (A41 * c1 + A42 * c2 + A43 * c3)
-        a4, b4, c4 = acc(p, p40, p41, p42, v40, v41, v42, u)
+        a4, b4, c4 = acc(p40, p41, p42, v40, v41, v42, u)
         # stage 5
         p50 = x0 + hh * (A51 * x3 + A52 * v20 + A53 * v30 + A54 * v40)
         p51 = x1 + hh * (A51 * x4 + A52 * v21 + A53 * v31 + A54 * v41)
@@ -138,7 +140,7 @@ def dopri_advance(
         v50 = x3 + hh * (A51 * a1 + A52 * a2 + A53 * a3 + A54 * a4)
         v51 = x4 + hh * (A51 * b1 + A52 * b2 + A53 * b3 + A54 * b4)
         v52 = x5 + hh * (A51 * c1 + A52 * c2 + A53 * c3 + A54 * c4)
-        a5, b5, c5 = acc(p, p50, p51, p52, v50, v51, v52, u)
+        a5, b5, c5 = acc(p50, p51, p52, v50, v51, v52, u)
         # stage 6
         p60 = x0 + hh * (A61 * x3 + A62 * v20 + A63 * v30 + A64 * v40 + A65 * v50)
         p61 = x1 + hh * (A61 * x4 + A62 * v21 + A63 * v31 + A64 * v41 + A65 * v51)
@@ -146,7 +148,7 @@ def dopri_advance(
         v60 = x3 + hh * (A61 * a1 + A62 * a2 + A63 * a3 + A64 * a4 + A65 * a5)
         v61 = x4 + hh * (A61 * b1 + A62 * b2 + A63 * b3 + A64 * b4 + A65 * b5)
         v62 = x5 + hh * (A61 * c1 + A62 * c2 + A63 * c3 + A64 * c4 + A65 * c5)
-        a6, b6, c6 = acc(p, p60, p61, p62, v60, v61, v62, u)
+        a6, b6, c6 = acc(p60, p61, p62, v60, v61, v62, u)
         # stage 7: the 5th-order solution (b = a7, so its rates are the next k1)
         n0 = x0 + hh * (A71 * x3 + A73 * v30 + A74 * v40 + A75 * v50 + A76 * v60)
         n1 = x1 + hh * (A71 * x4 + A73 * v31 + A74 * v41 + A75 * v51 + A76 * v61)
@@ -154,7 +156,7 @@ def dopri_advance(
         n3 = x3 + hh * (A71 * a1 + A73 * a3 + A74 * a4 + A75 * a5 + A76 * a6)
         n4 = x4 + hh * (A71 * b1 + A73 * b3 + A74 * b4 + A75 * b5 + A76 * b6)
         n5 = x5 + hh * (A71 * c1 + A73 * c3 + A74 * c4 + A75 * c5 + A76 * c6)
-        a7, b7, c7 = acc(p, n0, n1, n2, n3, n4, n5, u)
+        a7, b7, c7 = acc(n0, n1, n2, n3, n4, n5, u)
         n_evals += 6
         # local error estimate per entry, scaled, summed in entry order
         e = hh * (E1 * x3 + E3 * v30 + E4 * v40 + E5 * v50 + E6 * v60 + E7 * n3)

@@ -6,6 +6,7 @@ Standard library only: this module runs inside the FMUs.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, fields
 
@@ -95,24 +96,72 @@ def check_parameters(values: dict) -> str | None:
     return None
 
 
+class BoundModel:
+    """The laws and the equations of motion of one parameter set, as functions of the state alone.
+
+    Made by :func:`bind`. The parameters are closure constants, not attribute look-ups: the
+    integrators and the controller call these per step (the accelerations cost 20 % less so).
+    Every law is written here once; the module-level functions of ``(p, …)`` call these.
+    """
+
+    __slots__ = ("params", "gearbox_stiffness", "gearbox_torque", "friction_torque", "friction_secant",
+                 "accelerations")
+
+    def __init__(self, params: ArmParams, **laws):
+        self.params = params
+        for name, fn in laws.items():
+            setattr(self, name, fn)
+
+
+@functools.lru_cache(maxsize=32)
+def bind(p: ArmParams) -> BoundModel:
+    """The :class:`BoundModel` of p (cached: equal parameter sets share one)."""
+    J_motor, J_gear, J_arm, K_arm, d_gb, d_arm = p.J_motor, p.J_gear, p.J_arm, p.K_arm, p.d_gb, p.d_arm
+    k_gb1, k_gb3, F_c, F_s, v_s, F_v, v_eps = p.k_gb1, p.k_gb3, p.F_c, p.F_s, p.v_s, p.F_v, p.v_eps
+    exp, tanh = math.exp, math.tanh
+
+    def gearbox_stiffness(delta: float) -> float:
+        return k_gb1 + k_gb3 * delta * delta
+
+    def gearbox_torque(delta: float) -> float:
+        return gearbox_stiffness(delta) * delta
+
+    def stribeck_level(omega: float) -> float:
+        r = omega / v_s
+        return F_c + (F_s - F_c) * exp(-r * r)
+
+    def friction_torque(omega: float) -> float:
+        return stribeck_level(omega) * tanh(omega / v_eps) + F_v * omega
+
+    def friction_secant(omega: float) -> float:
+        s = omega / v_eps
+        # tanh(s)/s without cancellation near 0 (series error < 1e-17 for |s| < 1e-4).
+        tanh_over_s = tanh(s) / s if abs(s) > 1e-4 else 1.0 - s * s / 3.0
+        return stribeck_level(omega) * tanh_over_s / v_eps + F_v
+
+    def accelerations(th_m: float, th_g: float, th_a: float, w_m: float, w_g: float, w_a: float,
+                      tau_in: float) -> tuple[float, float, float]:
+        t_gb = gearbox_torque(th_m - th_g) + d_gb * (w_m - w_g)
+        t_arm = K_arm * (th_g - th_a) + d_arm * (w_g - w_a)
+        return (tau_in - t_gb - friction_torque(w_m)) / J_motor, (t_gb - t_arm) / J_gear, t_arm / J_arm
+
+    return BoundModel(p, gearbox_stiffness=gearbox_stiffness, gearbox_torque=gearbox_torque,
+                      friction_torque=friction_torque, friction_secant=friction_secant, accelerations=accelerations)
+
+
 def gearbox_stiffness(p: ArmParams, delta: float) -> float:
     """Secant gearbox stiffness K_gb(Δ) = k_gb1 + k_gb3·Δ² in N·m/rad."""
-    return p.k_gb1 + p.k_gb3 * delta * delta
+    return bind(p).gearbox_stiffness(delta)
 
 
 def gearbox_torque(p: ArmParams, delta: float) -> float:
     """Gearbox spring torque τ_gb = K_gb(Δ)·Δ in N·m for deflection Δ = θm − θg."""
-    return gearbox_stiffness(p, delta) * delta
-
-
-def _stribeck_level(p: ArmParams, omega: float) -> float:
-    r = omega / p.v_s
-    return p.F_c + (p.F_s - p.F_c) * math.exp(-r * r)
+    return bind(p).gearbox_torque(delta)
 
 
 def friction_torque(p: ArmParams, omega: float) -> float:
-    """Tustin/Stribeck friction torque τ_f(ω) in N·m (tanh-smoothed sign)."""
-    return _stribeck_level(p, omega) * math.tanh(omega / p.v_eps) + p.F_v * omega
+    """Tustin/Stribeck friction torque τ_f(ω) = (F_c + (F_s − F_c)·e^−(ω/v_s)²)·tanh(ω/v_eps) + F_v·ω in N·m."""
+    return bind(p).friction_torque(omega)
 
 
 def friction_secant(p: ArmParams, omega: float) -> float:
@@ -120,10 +169,7 @@ def friction_secant(p: ArmParams, omega: float) -> float:
 
     Continuous at ω = 0, where it equals F_s/v_eps + F_v.
     """
-    s = omega / p.v_eps
-    # tanh(s)/s without cancellation near 0 (series error < 1e-17 for |s| < 1e-4).
-    tanh_over_s = math.tanh(s) / s if abs(s) > 1e-4 else 1.0 - s * s / 3.0
-    return _stribeck_level(p, omega) * tanh_over_s / p.v_eps + p.F_v
+    return bind(p).friction_secant(omega)
 
 
 def state_matrix(p: ArmParams, K_gb: float, K_f: float) -> list[list[float]]:
@@ -155,16 +201,10 @@ def accelerations(p: ArmParams, th_m: float, th_g: float, th_a: float, w_m: floa
                   tau_in: float) -> tuple[float, float, float]:
     """Angular accelerations (ω̇m, ω̇g, ω̇a) in rad/s² at state (θm, θg, θa, ωm, ωg, ωa) and torque τ_in.
 
-    The equations of motion (paper Eqs. 4–12, corrected), written once: :func:`derivatives`
-    and the integrators call this (scalar arguments, no list per call).
+    The equations of motion (paper Eqs. 4–12, corrected), written once in :func:`bind`; hot
+    loops call ``bind(p).accelerations`` directly.
     """
-    t_gb = gearbox_torque(p, th_m - th_g) + p.d_gb * (w_m - w_g)
-    t_arm = p.K_arm * (th_g - th_a) + p.d_arm * (w_g - w_a)
-    return (
-        (tau_in - t_gb - friction_torque(p, w_m)) / p.J_motor,
-        (t_gb - t_arm) / p.J_gear,
-        t_arm / p.J_arm,
-    )
+    return bind(p).accelerations(th_m, th_g, th_a, w_m, w_g, w_a, tau_in)
 
 
 def derivatives(p: ArmParams, x, tau_in: float) -> list[float]:

@@ -39,7 +39,7 @@ class ArmPlant(Fmi2Slave):
         self.tau_in = 0.0
         self.h_next = 0.0
         self.initialized = False
-        self._p = defaults
+        self._m = model.bind(defaults)
 
         tau = Real("tau_in", causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
                    description="motor torque", getter=lambda: self.tau_in, setter=self._set_tau)
@@ -110,7 +110,7 @@ class ArmPlant(Fmi2Slave):
             self.refused = f"ArmPlant refuses to initialize: {problem}"
             self.log(self.refused, status=Fmi2Status.error)
             return
-        self._p = model.ArmParams(**self.par)
+        self._m = model.bind(model.ArmParams(**self.par))
         self.x = list(self.x0)
         self.h_next = self.opt["max_substep"]
         self.initialized = True
@@ -135,12 +135,12 @@ class ArmPlant(Fmi2Slave):
             return False
         try:
             if self.fixed_substeps > 0:
-                x, h_next = integrator.rk4_advance(self._p, self.x, self.tau_in, step_size,
+                x, h_next = integrator.rk4_advance(self._m, self.x, self.tau_in, step_size,
                                                    self.fixed_substeps), self.h_next
             else:
                 opt = self.opt
                 x, h_next, _ = integrator.dopri_advance(
-                    self._p, self.x, self.tau_in, step_size, self.h_next,
+                    self._m, self.x, self.tau_in, step_size, self.h_next,
                     opt["rtol"], opt["atol"], opt["atol_omega"], opt["max_substep"])
         except (ArithmeticError, ValueError) as e:
             self.log(f"ArmPlant: integration failed at t = {current_time:g} s: {e}", status=Fmi2Status.error)
@@ -164,4 +164,4 @@ class ArmPlant(Fmi2Slave):
         self.h_next, self.initialized = float(state["h_next"]), bool(state["initialized"])
         self.refused = str(state["refused"])
         if self.initialized:
-            self._p = model.ArmParams(**self.par)
+            self._m = model.bind(model.ArmParams(**self.par))
