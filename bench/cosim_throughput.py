@@ -192,16 +192,17 @@ def main(argv=None) -> int:
 def _run(fmus: Path, args) -> int:
     python, c_plant = _system(fmus, "ArmPlant.fmu"), _system(fmus, "ArmPlantC.fmu")
     steps = (1e-3,) if args.quick else (1e-3, 1e-4)
-    # the velocity tolerance as tight as the angle one (the default before atol_omega existed)
-    variant = {"atol_omega": 1e-11}
+    # tighter velocity tolerances: 3e-10 rad/s, and as tight as the angles' (before atol_omega existed)
+    variants = ({"atol_omega": 3e-10}, {"atol_omega": 1e-11})
     specs = []  # (label, key, h, one run)
     for h in steps:
         gs = "gauss-seidel"
         specs += [("(a) cosim, Python FMUs, Gauss-Seidel", "a", h, partial(once_cosim, python, h, gs, X0_PAPER)),
                   ("(b) cosim, C plant FMU, Gauss-Seidel", "b", h, partial(once_cosim, c_plant, h, gs, X0_PAPER)),
                   ("(d) in-process, no FMI, Gauss-Seidel", "d", h, partial(once_in_process, fmus, h))]
-    specs.append((f"(a') as (a), plant atol_omega={variant['atol_omega']:g} rad/s", "a'", 1e-3,
-                  partial(once_cosim, python, 1e-3, "gauss-seidel", {"plant": {**X0_PAPER["plant"], **variant}})))
+    for variant in variants:
+        specs.append((f"(a') as (a), plant atol_omega={variant['atol_omega']:g} rad/s", "a'", 1e-3,
+                      partial(once_cosim, python, 1e-3, "gauss-seidel", {"plant": {**X0_PAPER["plant"], **variant}})))
     with tempfile.TemporaryDirectory(prefix="bench_libcosim_") as tmp:
         have_libcosim = False
         if not args.quick:
@@ -272,8 +273,9 @@ def _run(fmus: Path, args) -> int:
     print(f"\n(a) and (d) end at the same theta_arm bit for bit: {'yes' if same else 'NO'}")
     accuracy = None
     if not args.quick:
-        accuracy = {"default": plant_accuracy(fmus, {}),
-                    ", ".join(f"{k}={v:g}" for k, v in variant.items()): plant_accuracy(fmus, variant)}
+        accuracy = {"default": plant_accuracy(fmus, {})}
+        for variant in variants:
+            accuracy[", ".join(f"{k}={v:g}" for k, v in variant.items())] = plant_accuracy(fmus, variant)
         print("ArmPlant.fmu max angle error over 1 s of the paper torque vs solve_ivp (rtol 1e-10): "
               + ", ".join(f"{k}: {v:.3g} rad" for k, v in accuracy.items()) + " (bound 1e-8 rad)")
     rtf_a = T_END / (us("a", 1e-3) * 1e-6 * round(T_END / 1e-3))

@@ -30,8 +30,8 @@ from plant_fmu.interface import INTEGRATOR_PARAMETERS
 DEFAULT = {k: INTEGRATOR_PARAMETERS[k][1] for k in ("rtol", "atol", "atol_omega")}
 SETTINGS = (
     DEFAULT,
+    {**DEFAULT, "atol_omega": 3e-10},
     {**DEFAULT, "atol_omega": DEFAULT["atol"]},
-    {**DEFAULT, "atol_omega": 1e-9},
     {"rtol": 1e-8, "atol": 1e-10, "atol_omega": 1e-10},
     {"rtol": 1e-7, "atol": 1e-9, "atol_omega": 1e-9},
 )

@@ -30,7 +30,7 @@ STATE_DESCRIPTIONS = (
 INTEGRATOR_PARAMETERS = {
     "rtol": ("1", 1e-9, "relative tolerance of the error-controlled Dormand-Prince 5(4) integrator"),
     "atol": ("rad", 1e-11, "absolute tolerance of the integrator on the angles"),
-    "atol_omega": ("rad/s", 3e-10, "absolute tolerance of the integrator on the angular velocities"),
+    "atol_omega": ("rad/s", 1e-9, "absolute tolerance of the integrator on the angular velocities"),
     "max_substep": ("s", 1e-3, "largest internal integration step"),
 }
 

@@ -75,7 +75,8 @@ def test_unrolled_dormand_prince_is_the_vector_form_bit_for_bit():
              rng.gauss(0, 1)]
         u, h = rng.gauss(0, 2), rng.choice([1e-3, 1e-4, 4.7e-3, 2.5e-4])
         h_try = h * rng.choice([0.05, 0.3, 1.0, 7.0])
-        tol = rng.choice([(1e-9, 1e-11, 3e-10), (1e-6, 1e-8, 1e-8), (1e-11, 1e-13, 1e-12), (1e-9, 1e-10, 1e-12)])
+        tol = rng.choice([(1e-9, 1e-11, 1e-9), (1e-9, 1e-11, 3e-10), (1e-6, 1e-8, 1e-8), (1e-11, 1e-13, 1e-12),
+                          (1e-9, 1e-10, 1e-12)])
         got = integrator.dopri_advance(model.bind(p), x, u, h, h_try, *tol, 1e-3)
         assert got == _vector_dopri(p, x, u, h, h_try, *tol, 1e-3)
 
