@@ -7,6 +7,7 @@ what the FMU said, and looks variables up by name once, not per step.
 from __future__ import annotations
 
 import ctypes
+import os
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -240,7 +241,48 @@ class Component:
         try:
             if self._instantiated:
                 self.slave.fmi2FreeInstance(self.slave.component)
+                release_pythonfmu_state(self.slave.dll)
         finally:
             self._instantiated = False
             if self._own_dir:
                 shutil.rmtree(self.unzip_dir, ignore_errors=True)
+
+
+def release_pythonfmu_state(dll: ctypes.CDLL) -> None:
+    """Let a pythonfmu binary drop its shared interpreter state now that an instance is gone.
+
+    pythonfmu (0.7) keeps that state in a static ``shared_ptr`` and resets it again from an
+    ``__attribute__((destructor))`` that runs at process exit after the static's own destructor:
+    a use-after-free (valgrind: an invalid read in ``finalizePythonInterpreter``) that now and
+    then aborts the host at exit ("corrupted double-linked list"). Resetting it here, through
+    the same exported function, leaves the exit path an empty pointer. Instances still alive
+    hold their own reference; the next instantiation makes a new state. Other FMUs do not
+    export the function and are left alone.
+    """
+    try:
+        finalize = dll.finalizePythonInterpreter
+    except AttributeError:
+        return
+    finalize.restype = None
+    finalize()
+
+
+def release_loaded_pythonfmu_states() -> int:
+    """:func:`release_pythonfmu_state` for every pythonfmu binary mapped into this process
+    (Linux; e.g. those another master such as libcosim loaded). Returns how many."""
+    try:
+        maps = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return 0
+    fields = (line.split(None, 5) for line in maps)  # address perms offset dev inode [path]
+    paths = {f[5].removesuffix(" (deleted)") for f in fields if len(f) == 6}
+    released = 0
+    for path in sorted(p for p in paths if p.endswith(".so")):
+        try:
+            dll = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)  # already loaded, or nothing
+        except OSError:
+            continue
+        if hasattr(dll, "finalizePythonInterpreter"):
+            release_pythonfmu_state(dll)
+            released += 1
+    return released

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.fmu import release_loaded_pythonfmu_states
 from cosim.system import SystemError_, read_system
 
 NS_PER_S = 1_000_000_000
@@ -233,4 +234,7 @@ def run_libcosim(ssd_path: str | Path, t_end: float, step: float,
         else:  # the last row repeats the previous inputs, as our master's does
             row += result.rows[-1][1 + n_out:] if result.rows else [s[k][1] for s in series[n_out:]]
         result.rows.append(row)
+    # libcosim loaded its own copies of the FMUs' binaries: the pythonfmu ones need the same
+    # exit-time guard as ours (cosim.fmu.release_pythonfmu_state)
+    release_loaded_pythonfmu_states()
     return result
