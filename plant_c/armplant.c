@@ -128,9 +128,9 @@ static void dopri_stages(const Params *p, const double x[N_STATES], double u, do
 
 /* Error-controlled Dormand-Prince 5(4) with FSAL over [0, h] (integrator.py::dopri_advance).
  * x is advanced in place; *h_next receives the step to try first next time (the proposal after the
- * first accepted step, as in Python). Returns 0, or -1 on step size
- * underflow, -2 after MAX_ATTEMPTS steps (x is then partly advanced: callers pass a copy). Python's min/max keep their first
- * argument on ties and NaN; the comparisons below are written to do the same. */
+ * first accepted step, as in Python). Returns 0, or -1 on step size underflow, -2 after
+ * MAX_ATTEMPTS steps (x is then partly advanced: callers pass a copy). Python's min/max keep their
+ * first argument on ties and NaN; the comparisons below are written to do the same. */
 static int dopri_advance(const Params *p, double x[N_STATES], double u, double h, double h_try, double rtol,
                          double atol, double atol_omega, double max_substep, double *h_next)
 {
