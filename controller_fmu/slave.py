@@ -146,9 +146,7 @@ class TSPDCController(Fmi2Slave):
         for k, (lo, hi) in enumerate(zip(self.z_min, self.z_max)):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 return f"parameters z_min[{k + 1}] < z_max[{k + 1}] required, got {lo!r}, {hi!r}"
-        if not (math.isfinite(self.tau_max) and self.tau_max >= 0.0):
-            return f"parameter tau_max must be >= 0 N.m, got {self.tau_max!r}"
-        return None
+        return guards.torque_limit_problem(self.tau_max)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         problem = guards.step_refusal("TSPDCController", self.refused, step_size)
@@ -170,10 +168,7 @@ class TSPDCController(Fmi2Slave):
                      f"(memberships clipped)", status=Fmi2Status.warning)
         self.in_region = inside
         self.w = w = pdc.rule_weights(z, self.z_min, self.z_max)
-        tau = pdc.pdc_torque(w, self.K, x, theta_ref)
-        if self.tau_max > 0.0:
-            tau = min(max(tau, -self.tau_max), self.tau_max)
-        self.tau_in = tau
+        self.tau_in = guards.saturate(pdc.pdc_torque(w, self.K, x, theta_ref), self.tau_max)
         return True
 
     # -- FMU state -------------------------------------------------------------------------------

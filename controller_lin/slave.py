@@ -90,9 +90,7 @@ class LinearController(Fmi2Slave):
         for i, v in enumerate(self.K):
             if not math.isfinite(v):
                 return f"parameter {gain_name(1, i + 1)} must be finite, got {v!r}"
-        if not (math.isfinite(self.tau_max) and self.tau_max >= 0.0):
-            return f"parameter tau_max must be >= 0 N.m, got {self.tau_max!r}"
-        return None
+        return guards.torque_limit_problem(self.tau_max)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         problem = guards.step_refusal("LinearController", self.refused, step_size)
@@ -114,9 +112,7 @@ class LinearController(Fmi2Slave):
         if not math.isfinite(tau):
             self.log(f"LinearController: torque is {tau!r} at t = {t:g} s (overflow)", status=Fmi2Status.error)
             return False
-        if self.tau_max > 0.0:
-            tau = min(max(tau, -self.tau_max), self.tau_max)
-        self.tau_in = tau
+        self.tau_in = guards.saturate(tau, self.tau_max)
         return True
 
     # -- FMU state -------------------------------------------------------------------------------

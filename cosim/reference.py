@@ -14,7 +14,7 @@ from scipy.integrate import solve_ivp
 
 from controller_fmu import pdc
 from controller_fmu.design import Design
-from plant_fmu import model
+from plant_fmu import guards, model
 
 
 @dataclass(frozen=True)
@@ -30,14 +30,13 @@ class Trajectory:
 def pdc_law(design: Design, theta_ref: float = 0.0, tau_max: float = 0.0):
     """Return u(x) and w(x) of the design's PDC law (optionally saturated at ±tau_max)."""
     ts = design.ts
-    gains = design.K.tolist()
+    gains, m = design.K.tolist(), model.bind(ts.params)
 
     def weights(x):
-        return pdc.rule_weights(pdc.premise_values(ts.structure, model.bind(ts.params), x), ts.z_min, ts.z_max)
+        return pdc.rule_weights(pdc.premise_values(ts.structure, m, x), ts.z_min, ts.z_max)
 
     def u(x):
-        tau = pdc.pdc_torque(weights(x), gains, x, theta_ref)
-        return min(max(tau, -tau_max), tau_max) if tau_max > 0 else tau
+        return guards.saturate(pdc.pdc_torque(weights(x), gains, x, theta_ref), tau_max)
 
     return u, weights
 

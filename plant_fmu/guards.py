@@ -1,4 +1,5 @@
-"""Checks every slave makes before a step (standard library only; bundled in each FMU)."""
+"""Checks every slave makes before a step, and the controllers' torque limit (standard library
+only; bundled in each FMU)."""
 
 from __future__ import annotations
 
@@ -24,3 +25,15 @@ def non_finite_input(names, values) -> str | None:
         if not math.isfinite(v):
             return f"input {name} is {v!r}"
     return None
+
+
+def torque_limit_problem(tau_max: float) -> str | None:
+    """Why ``tau_max`` (N·m, 0 = no limit) cannot be used, or None."""
+    if not (math.isfinite(tau_max) and tau_max >= 0.0):
+        return f"parameter tau_max must be >= 0 N.m, got {tau_max!r}"
+    return None
+
+
+def saturate(tau: float, tau_max: float) -> float:
+    """τ clipped to ±tau_max (N·m); tau_max = 0 means no limit."""
+    return min(max(tau, -tau_max), tau_max) if tau_max > 0.0 else tau
