@@ -152,9 +152,9 @@ def once_in_process(fmus: Path, h: float) -> dict:
 def plant_accuracy(fmus: Path, values: dict) -> float:
     """Max angle error of ArmPlant.fmu over 1 s of the paper torque vs solve_ivp (rtol 1e-10), rad."""
     import numpy as np
-    from scipy.integrate import solve_ivp
 
     from cosim.fmu import Component
+    from cosim.reference import hold_response
     from plant_fmu import model
 
     x0 = [0.0, 0.0, X0_PAPER["plant"]["theta_arm_0"], 0.0, 0.0, 0.0]
@@ -165,17 +165,15 @@ def plant_accuracy(fmus: Path, values: dict) -> float:
         plant.instantiate()
         plant.initialize({"theta_arm_0": x0[2], **values})
         names = list(model.STATE_NAMES[:3])
-        got, ref, x = [plant.get(names)], [x0[:3]], np.array(x0)
+        got = [plant.get(names)]
         for k, u in enumerate(torques):
             plant.set({"tau_in": u})
             plant.step(k * 1e-3, 1e-3)
             got.append(plant.get(names))
-            x = solve_ivp(lambda t, y, u=u: model.derivatives(model.ArmParams(), y, u), (0.0, 1e-3), x,
-                          method="DOP853", rtol=1e-10, atol=1e-12).y[:, -1]
-            ref.append(list(x[:3]))
     finally:
         plant.free()
-    return float(np.abs(np.array(got) - np.array(ref)).max())
+    ref = hold_response(model.ArmParams(), x0, torques, 1e-3)[:, :3]
+    return float(np.abs(np.array(got) - ref).max())
 
 
 def main(argv=None) -> int:

@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from bench.common import table, write
 from controller_fmu import pdc
 from controller_fmu.design import synthesize
 from controller_fmu.lmi import DesignOptions
 from controller_fmu.tsmodel import build_ts_model
+from cosim.reference import hold_response
 from plant_fmu import integrator, model
 from plant_fmu.interface import INTEGRATOR_PARAMETERS
 
@@ -66,15 +66,6 @@ def closed_loop(p: model.ArmParams, controller, n: int, tol: dict) -> tuple[list
     return torques, evals
 
 
-def zoh_reference(p, x0, torques, h, rtol=1e-13, atol=1e-15) -> np.ndarray:
-    x, out = np.array(x0, dtype=float), [np.array(x0, dtype=float)]
-    for u in torques:
-        x = solve_ivp(lambda t, y, u=u: model.derivatives(p, y, u), (0.0, h), x, method="DOP853",
-                      rtol=rtol, atol=atol).y[:, -1]
-        out.append(x)
-    return np.array(out)
-
-
 def zoh_plant(p, x0, torques, h, tol: dict) -> tuple[np.ndarray, int]:
     x, h_next, out, evals = list(x0), MAX_SUBSTEP, [list(x0)], 0
     for u in torques:
@@ -97,8 +88,8 @@ def main(argv=None) -> int:
              ("rough, h=2.5e-4", [0.0] * 6, rough_torque(4000, 1), 2.5e-4),
              ("rough, h=4.7e-3", [0.0] * 6, rough_torque(213, 1), 4.7e-3)]
     print(f"references: solve_ivp over {sum(len(c[2]) for c in cases)} hold intervals ...", flush=True)
-    refs = [zoh_reference(p, x0, u, h) for _, x0, u, h in cases]
-    loose = [np.abs(zoh_reference(p, x0, u, h, 1e-10, 1e-12)[:, :3] - r[:, :3]).max()
+    refs = [hold_response(p, x0, u, h, rtol=1e-13, atol=1e-15) for _, x0, u, h in cases]
+    loose = [np.abs(hold_response(p, x0, u, h, 1e-10, 1e-12)[:, :3] - r[:, :3]).max()
              for (_, x0, u, h), r in zip(cases, refs)]
     rows = [["solve_ivp rtol 1e-10, atol 1e-12", *[f"{e:.1e}" for e in loose], ""]]
     figures = {"reference_rtol_1e-10_error_rad": dict(zip([c[0] for c in cases], loose)), "settings": []}

@@ -80,3 +80,18 @@ def simulate_sampled(design: Design, x0, t_end: float = 3.0, h: float = 1e-3, th
     pending.append(u(X[n]))
     tau[n] = pending.pop(0)
     return Trajectory(np.arange(n + 1) * h, X, tau, np.array([weights(x) for x in X]))
+
+
+def hold_response(p: model.ArmParams, x0, torques, h: float, rtol: float = 1e-10, atol: float = 1e-12) -> np.ndarray:
+    """States of the open-loop plant under the held torques (N·m), one per hold interval of h s.
+
+    solve_ivp (DOP853) over each interval from the state the previous one ended in, as an FMU
+    is stepped; shape (len(torques) + 1, 6), x0 first.
+    """
+    x = np.array(x0, dtype=float)
+    out = [x]
+    for u in torques:
+        x = solve_ivp(lambda t, y, u=u: model.derivatives(p, y, u), (0.0, h), x, method="DOP853",
+                      rtol=rtol, atol=atol).y[:, -1]
+        out.append(x)
+    return np.array(out)

@@ -3,21 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from plant_fmu import model
-from plant_fmu.model import STATE_NAMES, ArmParams
-
-
-def scipy_zoh(p: ArmParams, x0, torques, h, rtol=1e-10, atol=1e-12) -> np.ndarray:
-    """Independent reference: solve_ivp over each hold interval."""
-    x = np.array(x0, dtype=float)
-    out = [x]
-    for u in torques:
-        x = solve_ivp(lambda t, y, u=u: model.derivatives(p, y, u), (0.0, h), x, method="DOP853",
-                      rtol=rtol, atol=atol).y[:, -1]
-        out.append(x)
-    return np.array(out)
+from cosim.reference import hold_response as scipy_zoh  # noqa: F401 - solve_ivp over each hold interval
+from plant_fmu.model import STATE_NAMES
 
 
 def fmu_zoh(plant, torques, h: float, t0: float = 0.0) -> np.ndarray:
