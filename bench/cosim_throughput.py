@@ -15,7 +15,7 @@ per-step call overhead of the two masters and nothing else.
 Times are medians of --repeat runs, made round robin (every case once per round, so that a change
 of machine load hits all cases alike; the load average is recorded). "loop" is the macro-step loop alone (cosim's
 Result.loop_time_s; libcosim's execution.step(), which includes its initialization; the whole loop
-for (d)); "run" adds loading, instantiation, initialization and teardown (cosim.master.run's
+for (d)); "run" adds loading, instantiation, initialization and teardown (cosim.master.loop.run's
 wall time). The real-time factor is simulated time / loop time.
 
     python -m bench.cosim_throughput [--repeat N] [--fmus DIR] [--quick]
@@ -35,9 +35,9 @@ from functools import partial
 from pathlib import Path
 
 from bench.common import table, write
-from cosim.master import run
-from cosim.runner import PAPER_START
-from cosim.system import System, connect_by_name, write_ssd
+from cosim.cli.run import PAPER_START
+from cosim.master.loop import run
+from cosim.master.system import System, connect_by_name, write_ssd
 
 T_END = 3.0
 X0_PAPER = {"plant": {"theta_arm_0": PAPER_START["plant"]["theta_arm_0"]}}
@@ -47,11 +47,11 @@ TARGET_RTF = 25.0
 
 def build_fmus(out: Path) -> Path:
     """The default design, ArmPlant.fmu, TSPDCController.fmu and ArmPlantC.fmu into ``out``."""
-    from controller_fmu.design import design_to_dict, synthesize
-    from controller_fmu.lmi import DesignOptions
-    from controller_fmu.tsmodel import build_ts_model
-    from cosim.build import build_controller, build_plant
-    from cosim.build_c import build_c_plant
+    from control_design.lmi import DesignOptions
+    from control_design.synthesis import design_to_dict, synthesize
+    from control_design.tsmodel import build_ts_model
+    from cosim.build.native import build_c_plant
+    from cosim.build.pythonfmus import build_controller, build_plant
 
     plant = build_plant(out)
     build_controller(design_to_dict(synthesize(build_ts_model(), DesignOptions())), out)
@@ -82,7 +82,7 @@ def libcosim_ssd(system: System, folder: Path) -> Path:
 
 
 def once_libcosim(ssd: Path, h: float, start: dict) -> dict:
-    from cosim.libcosim_master import run_libcosim
+    from cosim.master.libcosim import run_libcosim
 
     t = time.perf_counter()
     result = run_libcosim(ssd, T_END, h, start_values={c: dict(v) for c, v in start.items()})
@@ -126,7 +126,7 @@ def in_process_loop(fmus: Path, h: float, x0: list[float]) -> tuple[float, list[
     z = premise_values(structure, m_ctrl, x)
     inside, w = in_bounds(z, z_min, z_max), rule_weights(z, z_min, z_max)
     tau = pdc_torque(w, gains, x, theta_ref)
-    gc.disable()  # as cosim.master.run does over its loop
+    gc.disable()  # as cosim.master.loop.run does over its loop
     start = time.perf_counter()
     for k in range(n):
         row = [k * h, tau, *w, float(inside), *x, x[3]]  # outputs at t_k, as cosim records them
@@ -153,8 +153,8 @@ def plant_accuracy(fmus: Path, values: dict) -> float:
     """Max angle error of ArmPlant.fmu over 1 s of the paper torque vs solve_ivp (rtol 1e-10), rad."""
     import numpy as np
 
-    from cosim.fmu import Component
-    from cosim.reference import hold_response
+    from cosim.analysis.reference import hold_response
+    from cosim.master.fmu import Component
     from plant_fmu import model
 
     x0 = [0.0, 0.0, X0_PAPER["plant"]["theta_arm_0"], 0.0, 0.0, 0.0]

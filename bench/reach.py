@@ -8,9 +8,9 @@ from __future__ import annotations
 import time
 
 from bench.common import table, write
-from controller_fmu.design import DesignError, max_alpha
-from controller_fmu.lmi import DesignOptions
-from controller_fmu.tsmodel import build_ts_model
+from control_design.lmi import DesignOptions
+from control_design.synthesis import DesignError, max_alpha
+from control_design.tsmodel import build_ts_model
 
 MUS = (2.0, 5.0, 10.0, 20.0, 50.0, None)
 

@@ -15,11 +15,11 @@ import time
 import cvxpy as cp
 
 from bench.common import table, write
-from controller_fmu import lmi
-from controller_fmu.design import DesignError, _solve, max_alpha
-from controller_fmu.lmi import DesignOptions
-from controller_fmu.tsmodel import build_ts_model
-from controller_fmu.verify import verify_design
+from control_design import lmi
+from control_design.lmi import DesignOptions
+from control_design.synthesis import DesignError, _solve, max_alpha
+from control_design.tsmodel import build_ts_model
+from control_design.verify import verify_design
 
 CASES = {"alpha=3": DesignOptions(alpha=3.0, mu=None, contain_region=False), "alpha=3, mu=10": DesignOptions()}
 

@@ -19,11 +19,11 @@ import argparse
 import numpy as np
 
 from bench.common import table, write
+from control_design.lmi import DesignOptions
+from control_design.synthesis import synthesize
+from control_design.tsmodel import build_ts_model
 from controller_fmu import pdc
-from controller_fmu.design import synthesize
-from controller_fmu.lmi import DesignOptions
-from controller_fmu.tsmodel import build_ts_model
-from cosim.reference import hold_response
+from cosim.analysis.reference import hold_response
 from plant_fmu import integrator, model
 from plant_fmu.interface import INTEGRATOR_PARAMETERS
 

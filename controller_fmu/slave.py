@@ -20,7 +20,8 @@ from pythonfmu.enums import Fmi2Status
 
 from controller_fmu import pdc
 from controller_fmu.interface import gain_name
-from plant_fmu import guards, model
+from fmu_common import guards
+from plant_fmu import model
 
 DESIGN_FILE = "tspdc_design.json"
 _PARAM = {"causality": Fmi2Causality.parameter, "variability": Fmi2Variability.fixed}

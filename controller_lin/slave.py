@@ -25,7 +25,8 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from controller_fmu.interface import gain_name
-from plant_fmu import guards, model
+from fmu_common import guards
+from plant_fmu import model
 
 GAIN_FILE = "linctl_gain.json"
 _PARAM = {"causality": Fmi2Causality.parameter, "variability": Fmi2Variability.fixed}

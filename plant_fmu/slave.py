@@ -14,7 +14,8 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from plant_fmu import guards, integrator, model
+from fmu_common import guards
+from plant_fmu import integrator, model
 from plant_fmu.interface import INTEGRATOR_PARAMETERS, STATE_DESCRIPTIONS
 
 _PARAM = {"causality": Fmi2Causality.parameter, "variability": Fmi2Variability.fixed}

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from controller_fmu.design import Design, design_to_dict, synthesize
-from controller_fmu.lmi import DesignOptions
-from controller_fmu.tsmodel import build_ts_model
+from control_design.lmi import DesignOptions
+from control_design.synthesis import Design, design_to_dict, synthesize
+from control_design.tsmodel import build_ts_model
 
 
 @pytest.fixture(scope="session")
@@ -16,7 +16,7 @@ def default_design() -> Design:
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory, default_design):
-    from cosim.build import build_controller, build_plant
+    from cosim.build.pythonfmus import build_controller, build_plant
 
     out = tmp_path_factory.mktemp("fmus")
     build_plant(out)
@@ -36,8 +36,8 @@ def controller_path(fmu_dir):
 
 @pytest.fixture
 def component():
-    """Factory of instantiated cosim.fmu.Component objects, freed after the test."""
-    from cosim.fmu import Component
+    """Factory of instantiated cosim.master.fmu.Component objects, freed after the test."""
+    from cosim.master.fmu import Component
 
     made = []
 

@@ -21,11 +21,11 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 from zoh import fmu_zoh, rough_torque, scipy_zoh
 
-from controller_fmu.lmi import PAPER_X0
-from cosim.build import BuildError
-from cosim.build_c import SOURCE_DIR, build_c_plant
-from cosim.fmu import Component, FMUError
-from cosim.reference import simulate_sampled
+from control_design.lmi import PAPER_X0
+from cosim.analysis.reference import simulate_sampled
+from cosim.build.native import SOURCE_DIR, build_c_plant
+from cosim.build.pythonfmus import BuildError
+from cosim.master.fmu import Component, FMUError
 from plant_fmu import model
 from plant_fmu.model import STATE_NAMES, ArmParams
 
@@ -255,7 +255,7 @@ def test_declared_source_files_build_with_fmpy(component, c_plant_path, tmp_path
 
 
 def test_cosim_check_battery_has_no_failure(c_plant_path):
-    check = pytest.importorskip("cosim.check")
+    check = pytest.importorskip("cosim.check.battery")
     results = check.run_checks(c_plant_path)
     print("\n" + check.format_table(c_plant_path, results))
     assert not [r for r in results if r.status == check.FAIL]

@@ -21,7 +21,7 @@ from xml.etree import ElementTree
 import fmpy
 import pytest
 
-from cosim.check import CHECKS, FAIL, PASS, SKIP, CheckResult, cmd_check, format_table, run_checks
+from cosim.check.battery import CHECKS, FAIL, PASS, SKIP, CheckResult, cmd_check, format_table, run_checks
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECK_NAMES = [name for name, _, _ in CHECKS]

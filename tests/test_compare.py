@@ -19,7 +19,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from controller_fmu.interface import gain_name
-from cosim.fmu import FMUError
+from cosim.master.fmu import FMUError
 from plant_fmu.model import STATE_NAMES, ArmParams
 
 PAPER_X0 = np.array([0.0, 0.0, math.radians(2.0), 0.0, 0.0, 0.0])
@@ -30,14 +30,14 @@ PAPER_X0 = np.array([0.0, 0.0, math.radians(2.0), 0.0, 0.0, 0.0])
 
 @pytest.fixture(scope="module")
 def lqr_K():
-    from cosim.build_linear import lqr_gain
+    from control_design.lqr import lqr_gain
 
     return lqr_gain(ArmParams())
 
 
 @pytest.fixture(scope="module")
 def linear_path(tmp_path_factory, lqr_K):
-    from cosim.build_linear import build_linear_controller
+    from cosim.build.pythonfmus import build_linear_controller
 
     return build_linear_controller(lqr_K, tmp_path_factory.mktemp("linfmu"), {"note": "test"})
 
@@ -83,7 +83,7 @@ def test_fmu_bundles_only_its_own_stdlib_runtime(linear_path):
     import zipfile
 
     from controller_lin.slave import GAIN_FILE
-    from cosim.build_linear import GAIN_FILE as BUILD_GAIN_FILE
+    from cosim.build.pythonfmus import LINEAR_GAIN_FILE as BUILD_GAIN_FILE
 
     assert GAIN_FILE == BUILD_GAIN_FILE
     with zipfile.ZipFile(linear_path) as z:
@@ -99,7 +99,7 @@ def test_fmu_bundles_only_its_own_stdlib_runtime(linear_path):
 
 
 def test_fmu_passes_the_check_battery(linear_path):
-    from cosim.check import FAIL, run_checks
+    from cosim.check.battery import FAIL, run_checks
 
     results = run_checks(linear_path)
     assert [r for r in results if r.status == FAIL] == []
@@ -192,7 +192,7 @@ def re_escape(s):
 
 @pytest.mark.parametrize("alpha", [0.0, 3.0])
 def test_lqr_gain_stabilizes_the_nominal_linearization(alpha):
-    from cosim.build_linear import DEFAULT_Q, DEFAULT_R, lqr_gain, nominal_linearization
+    from control_design.lqr import DEFAULT_Q, DEFAULT_R, lqr_gain, nominal_linearization
 
     p = ArmParams()
     A, B = nominal_A_B(p)
@@ -213,7 +213,7 @@ def test_lqr_gain_stabilizes_the_nominal_linearization(alpha):
 
 
 def test_bad_lqr_weights_are_refused():
-    from cosim.build_linear import lqr_gain
+    from control_design.lqr import lqr_gain
 
     with pytest.raises(ValueError, match="r must be > 0"):
         lqr_gain(ArmParams(), r=0.0)
@@ -225,8 +225,8 @@ def test_bad_lqr_weights_are_refused():
 
 def test_default_r_matches_the_default_ts_peak(default_design):
     """DEFAULT_R is what match_peak_r finds for the default design's peak on the paper scenario."""
-    from cosim.build_linear import DEFAULT_R, linear_law, lqr_gain, match_peak_r, sampled_peak_torque
-    from cosim.reference import pdc_law
+    from control_design.lqr import DEFAULT_R, linear_law, lqr_gain, match_peak_r, sampled_peak_torque
+    from cosim.analysis.reference import pdc_law
 
     ts_peak = sampled_peak_torque(pdc_law(default_design)[0], default_design.ts.params)
     assert ts_peak == pytest.approx(4.73, abs=0.05)
@@ -236,9 +236,9 @@ def test_default_r_matches_the_default_ts_peak(default_design):
 
 
 def test_drop_in_loop_settles_on_the_paper_scenario(plant_path, linear_path, lqr_K):
-    from cosim.master import run
-    from cosim.metrics import settling_time
-    from cosim.system import System, connect_by_name
+    from cosim.analysis.metrics import settling_time
+    from cosim.master.loop import run
+    from cosim.master.system import System, connect_by_name
 
     comps = {"controller": linear_path, "plant": plant_path}
     system = System(comps, connect_by_name(comps))
@@ -258,7 +258,7 @@ def test_drop_in_loop_settles_on_the_paper_scenario(plant_path, linear_path, lqr
 
 
 def compare_args(*argv):
-    from cosim.compare import add_parser
+    from cosim.cli.compare import add_parser
 
     parser = argparse.ArgumentParser(prog="cosim")
     add_parser(parser.add_subparsers(dest="command"))
@@ -283,7 +283,7 @@ def independent_settling(t, err, band=0.02):
 
 @pytest.fixture(scope="module")
 def compare_run(tmp_path_factory, fmu_dir):
-    from cosim.compare import cmd_compare
+    from cosim.cli.compare import cmd_compare
 
     out = tmp_path_factory.mktemp("compare")
     rc = cmd_compare(compare_args("--fmus", str(fmu_dir), "--out", str(out), "--quiet"))
@@ -328,7 +328,7 @@ def test_compare_figures_match_a_recomputation_from_the_trajectories(compare_run
 
 
 def test_compare_table_names_the_winner(compare_run):
-    from cosim.compare import format_table
+    from cosim.cli.compare import format_table
 
     _, _, report = compare_run
     table = format_table(report)
@@ -342,7 +342,7 @@ def test_compare_table_names_the_winner(compare_run):
 
 
 def test_compare_reports_a_diverging_run_in_the_table(fmu_dir, tmp_path, capsys):
-    from cosim.compare import cmd_compare
+    from cosim.cli.compare import cmd_compare
 
     # r = 1e-9 without the decay shift: gains far beyond the sampled-loop stability limit
     rc = cmd_compare(compare_args("--fmus", str(fmu_dir), "--out", str(tmp_path), "--steps", "30",
@@ -358,7 +358,7 @@ def test_compare_reports_a_diverging_run_in_the_table(fmu_dir, tmp_path, capsys)
 
 
 def test_compare_saturates_both_controllers(fmu_dir, tmp_path):
-    from cosim.compare import cmd_compare
+    from cosim.cli.compare import cmd_compare
 
     rc = cmd_compare(compare_args("--fmus", str(fmu_dir), "--out", str(tmp_path), "--steps", "30",
                                   "--tau-max", "10", "--quiet"))
@@ -376,8 +376,8 @@ def test_compare_saturates_both_controllers(fmu_dir, tmp_path):
 
 
 def test_compare_rejects_bad_requests(tmp_path):
-    from cosim.cli import CLIError
-    from cosim.compare import cmd_compare
+    from cosim.cli.compare import cmd_compare
+    from cosim.cli.main import CLIError
 
     with pytest.raises(CLIError, match="--steps"):
         cmd_compare(compare_args("--steps", "30,abc", "--out", str(tmp_path)))

@@ -1,4 +1,4 @@
-"""PDC design (controller_fmu.design / lmi / verify), re-checked here with numpy and scipy."""
+"""PDC design (control_design.synthesis / lmi / verify), re-checked here with numpy and scipy."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from controller_fmu import lmi
-from controller_fmu.design import (
+from control_design import lmi
+from control_design.lmi import PAPER_X0, DesignOptions
+from control_design.synthesis import (
     DesignError,
     InfeasibleError,
     SolverFailure,
@@ -20,9 +21,8 @@ from controller_fmu.design import (
     save_design,
     synthesize,
 )
-from controller_fmu.lmi import PAPER_X0, DesignOptions
-from controller_fmu.tsmodel import Region, build_ts_model
-from controller_fmu.verify import verify_design
+from control_design.tsmodel import Region, build_ts_model
+from control_design.verify import verify_design
 
 C_DELTA = np.array([1.0, -1.0, 0, 0, 0, 0])
 C_OMEGA = np.array([0, 0, 0, 1.0, 0, 0])
@@ -82,7 +82,7 @@ def normalized_max_eig(H, L):
 
 
 def check_numpy(ts, P, K, alpha, mu, x0, relaxed=False, region=True):
-    """Re-check a design without controller_fmu.verify; returns (n_stability_lmis, worst)."""
+    """Re-check a design without control_design.verify; returns (n_stability_lmis, worst)."""
     P = np.asarray(P)
     assert np.allclose(P, P.T, rtol=1e-12, atol=0)
     assert np.linalg.eigvalsh(P).min() > 0
@@ -282,7 +282,7 @@ def _write(tmp_path, data, name="bad.json"):
 
 
 def _mutations(design):
-    from controller_fmu.design import design_to_dict
+    from control_design.synthesis import design_to_dict
 
     base = design_to_dict(design)
 

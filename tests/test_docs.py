@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from cosim.docgen import interface_table
+from cosim.build.docgen import interface_table
 
 DOC = Path(__file__).parents[1] / "docs" / "fmus.md"
 

@@ -10,10 +10,10 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
+from control_design.lmi import PAPER_X0
 from controller_fmu.interface import gain_name
-from controller_fmu.lmi import PAPER_X0
-from cosim.fmu import FMUError
-from cosim.reference import simulate_sampled
+from cosim.analysis.reference import simulate_sampled
+from cosim.master.fmu import FMUError
 from plant_fmu.model import STATE_NAMES
 
 R = 16

@@ -12,10 +12,10 @@ from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
 from zoh import fmu_zoh, rough_torque, scipy_zoh
 
-from controller_fmu.lmi import PAPER_X0
-from cosim.build import runtime_sources
-from cosim.fmu import FMUError
-from cosim.reference import simulate_sampled
+from control_design.lmi import PAPER_X0
+from cosim.analysis.reference import simulate_sampled
+from cosim.build.pythonfmus import runtime_sources
+from cosim.master.fmu import FMUError
 from plant_fmu import model
 from plant_fmu.model import STATE_NAMES, ArmParams
 

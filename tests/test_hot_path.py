@@ -2,7 +2,7 @@
 
 The unrolled Dormand–Prince step against the textbook vector form, the PDC weights and torque
 against their definitions, the slaves' direct get_real/set_real/get_boolean against pythonfmu's
-generic ones, and cosim.fmu's raw channels (reader, writer, stepper) against fmpy's calls: bit for
+generic ones, and cosim.master.fmu's raw channels (reader, writer, stepper) against fmpy's calls: bit for
 bit, and with the same errors.
 """
 
@@ -16,10 +16,10 @@ import time
 import pytest
 from pythonfmu import Fmi2Slave
 
+from control_design.synthesis import design_to_dict
 from controller_fmu import pdc
-from controller_fmu.design import design_to_dict
 from controller_fmu.slave import DESIGN_FILE, TSPDCController
-from cosim.fmu import FMUError
+from cosim.master.fmu import FMUError
 from plant_fmu import integrator, model
 from plant_fmu.slave import ArmPlant
 
@@ -268,8 +268,8 @@ def test_raw_channel_errors_are_worded_as_call(component, plant_path):
 
 
 def test_master_reports_the_loop_time(fmu_dir):
-    from cosim.master import run
-    from cosim.system import System, connect_by_name
+    from cosim.master.loop import run
+    from cosim.master.system import System, connect_by_name
 
     components = {"controller": fmu_dir / "TSPDCController.fmu", "plant": fmu_dir / "ArmPlant.fmu"}
     t = time.perf_counter()

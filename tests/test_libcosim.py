@@ -17,10 +17,10 @@ import pytest
 
 pytest.importorskip("libcosimpy")
 
-from cosim.libcosim_master import run_libcosim  # noqa: E402
-from cosim.master import run  # noqa: E402
-from cosim.runner import PAPER_START  # noqa: E402
-from cosim.system import System, SystemError_, connect_by_name, read_system, write_ssd  # noqa: E402
+from cosim.cli.run import PAPER_START  # noqa: E402
+from cosim.master.libcosim import run_libcosim  # noqa: E402
+from cosim.master.loop import run  # noqa: E402
+from cosim.master.system import System, SystemError_, connect_by_name, read_system, write_ssd  # noqa: E402
 
 H = 5e-4
 T_END = 3.0

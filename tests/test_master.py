@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller_fmu.design import design_to_dict
-from controller_fmu.lmi import PAPER_X0
-from cosim.master import Schedule, run
-from cosim.reference import simulate_sampled
-from cosim.sampling import step_warning
-from cosim.system import Connection, System, SystemError_, check_system, connect_by_name, read_system, write_ssd
+from control_design.lmi import PAPER_X0
+from control_design.sampling import step_warning
+from control_design.synthesis import design_to_dict
+from cosim.analysis.reference import simulate_sampled
+from cosim.master.loop import Schedule, run
+from cosim.master.system import Connection, System, SystemError_, check_system, connect_by_name, read_system, write_ssd
 
 PAPER = {"plant": {"theta_arm_0": math.radians(2.0)}}
 

@@ -4,7 +4,7 @@ pythonfmu 0.7 keeps a static ``shared_ptr<PyState>`` and resets it from an
 ``__attribute__((destructor))`` that runs after the static's own destructor at exit: a
 use-after-free (valgrind shows the invalid read in ``finalizePythonInterpreter``) that now and
 then aborts a host with "corrupted double-linked list". cosim resets it once an instance is
-freed (``cosim.fmu.release_pythonfmu_state``), and after a libcosim run for the binaries libcosim
+freed (``cosim.master.fmu.release_pythonfmu_state``), and after a libcosim run for the binaries libcosim
 loaded. These tests read the static itself: its two pointers, found from the binary's symbol
 table (``nm``), must be null.
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.fmu import Component
+from cosim.master.fmu import Component
 
 pytestmark = pytest.mark.skipif(shutil.which("nm") is None, reason="needs nm (binutils) to find the static")
 
@@ -75,8 +75,8 @@ def test_a_libcosim_run_leaves_no_state_for_exit(fmu_dir, tmp_path):
     import os
     import zipfile
 
-    from cosim.libcosim_master import run_libcosim
-    from cosim.system import System, connect_by_name, write_ssd
+    from cosim.master.libcosim import run_libcosim
+    from cosim.master.system import System, connect_by_name, write_ssd
 
     binaries = {}
     for name in ("ArmPlant", "TSPDCController"):

@@ -1,4 +1,4 @@
-"""Reference simulations (cosim.reference) of the paper scenario and the metrics."""
+"""Reference simulations (cosim.analysis.reference) of the paper scenario and the metrics."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from controller_fmu.design import synthesize
-from controller_fmu.lmi import PAPER_X0, DesignOptions
-from controller_fmu.tsmodel import build_ts_model
-from cosim.metrics import settling_time, summarize
-from cosim.reference import simulate_continuous, simulate_sampled
+from control_design.lmi import PAPER_X0, DesignOptions
+from control_design.synthesis import synthesize
+from control_design.tsmodel import build_ts_model
+from cosim.analysis.metrics import settling_time, summarize
+from cosim.analysis.reference import simulate_continuous, simulate_sampled
 
 THETA0 = math.radians(2.0)
 MU = 10.0

@@ -7,8 +7,8 @@ import io
 import math
 import random
 
-from cosim.master import Result
-from cosim.results import RowSink, columns_path, read_rows, write_trajectory
+from cosim.master.loop import Result
+from cosim.master.rows import RowSink, columns_path, read_rows, write_trajectory
 
 
 def _rows(n: int, width: int, seed: int = 0) -> list[list[float]]:

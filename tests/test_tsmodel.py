@@ -1,4 +1,4 @@
-"""T–S model (controller_fmu.tsmodel) against the plant and modeling.md §2."""
+"""T–S model (control_design.tsmodel) against the plant and modeling.md §2."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from control_design.tsmodel import Region, build_ts_model, premise_bounds
 from controller_fmu import pdc
-from controller_fmu.tsmodel import Region, build_ts_model, premise_bounds
 from plant_fmu import model
 from plant_fmu.model import ArmParams
 

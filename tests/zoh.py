@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.reference import hold_response as scipy_zoh  # noqa: F401 - solve_ivp over each hold interval
+from cosim.analysis.reference import hold_response as scipy_zoh  # noqa: F401 - solve_ivp over each hold interval
 from plant_fmu.model import STATE_NAMES
 
 

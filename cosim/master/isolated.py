@@ -15,15 +15,15 @@ import os
 import signal
 from pathlib import Path
 
-from cosim.master import Result, Schedule, run
-from cosim.results import RowSink, columns_path, read_rows, write_trajectory
-from cosim.system import System, SystemError_, check_system
+from cosim.master.loop import Result, Schedule, run
+from cosim.master.rows import RowSink, columns_path, read_rows, write_trajectory
+from cosim.master.system import System, SystemError_, check_system
 
 
 def run_isolated(system: System, t_end: float, step: float, ordering: str, csv_path: Path,
                  start_values: dict | None = None, schedule: Schedule | None = None,
                  progress=None) -> Result:
-    """Like :func:`cosim.master.run`, in a child process; the trajectory lands in ``csv_path``
+    """Like :func:`cosim.master.loop.run`, in a child process; the trajectory lands in ``csv_path``
     (the rows computed, whatever became of the child)."""
     problems = check_system(system)  # refuse here, with the full list, before any process starts
     if problems:

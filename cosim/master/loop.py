@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cosim.fmu import Component, FMUError
-from cosim.system import System, SystemError_, check_system
+from cosim.master.fmu import Component, FMUError
+from cosim.master.system import System, SystemError_, check_system
 
 ORDERINGS = ("gauss-seidel", "jacobi")
 
@@ -203,7 +203,7 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
 
 
 def _check_values(system: System, values: dict, schedule: Schedule | None) -> list[str]:
-    from cosim.system import _describe
+    from cosim.master.system import _describe
 
     problems = []
     targets = [tuple(t.split(".", 1)) for t in schedule.targets] if schedule else []

@@ -16,11 +16,11 @@ from pathlib import Path
 import cvxpy as cp
 import numpy as np
 
-from controller_fmu import lmi
-from controller_fmu.errors import DesignError, InfeasibleError, SolverFailure
-from controller_fmu.lmi import DesignOptions, LMIProblem
-from controller_fmu.tsmodel import Region, TSModel, build_ts_model
-from controller_fmu.verify import Verification, verify_design
+from control_design import lmi
+from control_design.errors import DesignError, InfeasibleError, SolverFailure
+from control_design.lmi import DesignOptions, LMIProblem
+from control_design.tsmodel import Region, TSModel, build_ts_model
+from control_design.verify import Verification, verify_design
 from plant_fmu.model import ArmParams
 
 FORMAT = "ts-pdc-design/1"

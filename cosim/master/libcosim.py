@@ -1,7 +1,7 @@
 """Run a system under OSP libcosim (``libcosimpy``), as an independent check of our master.
 
 The system is loaded by libcosim's own SSP loader from the ``SystemStructure.ssd`` that
-:func:`cosim.system.write_ssd` writes (``CosimExecution.from_ssp_file``): components,
+:func:`cosim.master.system.write_ssd` writes (``CosimExecution.from_ssp_file``): components,
 connections and parameter bindings come from the SSD, not from our parser. Start values are
 applied as libcosim initial values, and the trajectory is recorded by a time-series observer.
 
@@ -12,7 +12,7 @@ the values of the previous exchange, then every connection is transferred. Its i
 had when leaving initialization, so on [0, h) the plant sees u(x0), the torque the controller
 computed in ``exitInitializationMode`` from x0: the same first interval as ``cosim``'s
 ``ordering="jacobi"``. The result uses the columns and row convention of
-:class:`cosim.master.Result`.
+:class:`cosim.master.loop.Result`.
 
 libcosim counts time in integer nanoseconds and passes ``doStep`` the communication step
 double(t_k+1) - double(t_k), which differs from h by a few ulps (up to 2.8e-16 s at
@@ -30,15 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.fmu import release_loaded_pythonfmu_states
-from cosim.system import SystemError_, read_system
+from cosim.master.fmu import release_loaded_pythonfmu_states
+from cosim.master.system import SystemError_, read_system
 
 NS_PER_S = 1_000_000_000
 
 
 @dataclass
 class LibcosimResult:
-    """Trajectory of a libcosim run, in the layout of :class:`cosim.master.Result`.
+    """Trajectory of a libcosim run, in the layout of :class:`cosim.master.loop.Result`.
 
     Attributes
     ----------
@@ -114,7 +114,7 @@ def run_libcosim(ssd_path: str | Path, t_end: float, step: float,
     ----------
     ssd_path : str or Path
         A ``SystemStructure.ssd`` (any file name) or the folder holding one, as written by
-        :func:`cosim.system.write_ssd`; component sources are resolved by libcosim relative
+        :func:`cosim.master.system.write_ssd`; component sources are resolved by libcosim relative
         to it.
     t_end : float
         End time (s); the run makes ``round(t_end / step)`` steps from t = 0.
@@ -235,6 +235,6 @@ def run_libcosim(ssd_path: str | Path, t_end: float, step: float,
             row += result.rows[-1][1 + n_out:] if result.rows else [s[k][1] for s in series[n_out:]]
         result.rows.append(row)
     # libcosim loaded its own copies of the FMUs' binaries: the pythonfmu ones need the same
-    # exit-time guard as ours (cosim.fmu.release_pythonfmu_state)
+    # exit-time guard as ours (cosim.master.fmu.release_pythonfmu_state)
     release_loaded_pythonfmu_states()
     return result

@@ -29,7 +29,7 @@ def sampled_vertex_radius(A: np.ndarray, B: np.ndarray, K: np.ndarray, h: float,
 
 def step_warning(design: dict, h: float, ordering: str) -> str | None:
     """A warning when the design's closed-loop poles are too fast for the sampled loop at step h."""
-    from controller_fmu.tsmodel import Region, build_ts_model
+    from control_design.tsmodel import Region, build_ts_model
     from plant_fmu.model import ArmParams
 
     ts = build_ts_model(ArmParams(**design["params"]), design["structure"], Region(**design["region"]))

@@ -14,8 +14,8 @@ import sys
 import zipfile
 from pathlib import Path
 
-from cosim.master import Schedule
-from cosim.system import System, SystemError_, connect_by_name, read_system, write_ssd
+from cosim.master.loop import Schedule
+from cosim.master.system import System, SystemError_, connect_by_name, read_system, write_ssd
 
 PAPER_START = {"plant": {"theta_arm_0": math.radians(2.0)}}
 
@@ -136,9 +136,9 @@ def assemble(args, say=print) -> System:
 
 
 def _build_defaults(args, fmus: Path, need_plant: bool, need_controller: bool, say) -> None:
-    from controller_fmu.design import design_to_dict, load_design
-    from cosim.build import build_controller, build_plant
-    from cosim.cli import make_design
+    from control_design.synthesis import design_to_dict, load_design
+    from cosim.build.pythonfmus import build_controller, build_plant
+    from cosim.cli.main import make_design
 
     if need_controller:
         if args.design:

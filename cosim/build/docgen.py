@@ -64,7 +64,7 @@ def refresh(doc: str | Path, fmu_dir: str | Path) -> None:
     doc.write_text(text)
 
 
-if __name__ == "__main__":  # python -m cosim.docgen docs/fmus.md fmus/
+if __name__ == "__main__":  # python -m cosim.build.docgen docs/fmus.md fmus/
     import sys
 
     refresh(sys.argv[1], sys.argv[2])

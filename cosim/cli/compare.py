@@ -7,7 +7,7 @@ scenario and controller: settling time (2 % band of the initial error), peak |τ
 |ω_arm|, actuator energy ∫|τ ωm| dt, and the outcome (settled / did not settle / diverged
 at t = … / failed at t = …). A run that fails is a table entry, never a traceback.
 
-The LQR (``cosim.build_linear``) is designed at the nominal point Δ = 0, ω = 0 with
+The LQR (``control_design.lqr``) is designed at the nominal point Δ = 0, ω = 0 with
 Q = I₆ and the T–S design's decay rate α; its input weight r is tuned so that its peak
 |τ_in| on the paper scenario equals the T–S controller's there (the same effort where the
 T–S design is certified). ``--lqr-q``, ``--lqr-r`` and ``--lqr-alpha`` override that.
@@ -87,7 +87,7 @@ class _WallBudget:
         self.seconds, self.start = seconds, time.perf_counter()
 
     def __call__(self, fraction: float) -> None:
-        from cosim.fmu import FMUError
+        from cosim.master.fmu import FMUError
 
         if fraction < 1.0 and time.perf_counter() - self.start > self.seconds:
             raise FMUError(f"stopped: wall-time budget of {self.seconds:g} s exceeded "
@@ -115,7 +115,7 @@ class _Watchdog:
         if all(abs(values[i] - ref) <= DIVERGED_ANGLE for i in self.angles) and \
                 all(abs(values[i]) <= DIVERGED_SPEED for i in self.speeds):
             return  # (a NaN fails both comparisons and lands below)
-        from cosim.fmu import FMUError
+        from cosim.master.fmu import FMUError
 
         raise FMUError(f"stopped: the plant state diverged at t = {values[0]:g} s "
                        f"(|angle - theta_ref| > {DIVERGED_ANGLE:g} rad or |speed| > {DIVERGED_SPEED:g} rad/s)")
@@ -124,8 +124,8 @@ class _Watchdog:
 def run_scenario(system, scenario: Scenario, t_end: float, step: float, controller_values: dict,
                  max_wall_s: float):
     """Co-simulate one scenario; returns the master's Result or an error string."""
-    from cosim.master import run
-    from cosim.system import SystemError_
+    from cosim.master.loop import run
+    from cosim.master.system import SystemError_
 
     start = scenario.start_values()
     start["controller"].update(controller_values)
@@ -138,8 +138,8 @@ def run_scenario(system, scenario: Scenario, t_end: float, step: float, controll
 
 def figures(result, scenario: Scenario) -> dict:
     """Figures of merit of a run and its outcome, from the trajectory (what compare.json holds)."""
-    from cosim.metrics import settling_time
-    from cosim.results import energy
+    from cosim.analysis.metrics import settling_time
+    from cosim.analysis.results import energy
 
     if isinstance(result, str):
         return {"outcome": f"failed before the first step: {result.splitlines()[0]}", "completed": False,
@@ -338,7 +338,7 @@ def plot_compare(results: dict, scs: list[Scenario], path: Path) -> Path:
 
 
 def _floats(text: str, what: str, n: int | None = None) -> tuple[float, ...]:
-    from cosim.cli import CLIError
+    from cosim.cli.main import CLIError
 
     try:
         values = tuple(float(v) for v in text.split(",") if v.strip())
@@ -351,9 +351,9 @@ def _floats(text: str, what: str, n: int | None = None) -> tuple[float, ...]:
 
 def _controller_fmus(args, out: Path, say) -> tuple[Path, Path, dict | None]:
     """(plant, T–S controller, its design dict) as requested: --fmus, --design or built defaults."""
-    from controller_fmu.design import design_to_dict, load_design
-    from cosim.cli import CLIError, make_design
-    from cosim.runner import controller_design
+    from control_design.synthesis import design_to_dict, load_design
+    from cosim.cli.main import CLIError, make_design
+    from cosim.cli.run import controller_design
 
     fmu_dir = out / "fmus"
     design = load_design(args.design) if args.design else None  # a bad file fails before any build
@@ -363,12 +363,12 @@ def _controller_fmus(args, out: Path, say) -> tuple[Path, Path, dict | None]:
         if not plant.is_file():
             raise CLIError(f"--fmus {src}: no ArmPlant.fmu there")
     else:
-        from cosim.build import build_plant
+        from cosim.build.pythonfmus import build_plant
 
         plant = build_plant(fmu_dir)
         say(f"wrote {plant}")
     if args.design or not args.fmus:
-        from cosim.build import build_controller
+        from cosim.build.pythonfmus import build_controller
 
         if design is None:
             say("designing the T-S controller ...")
@@ -392,11 +392,12 @@ def cmd_compare(args) -> int:
     import json
     import os
 
+    from control_design import lqr as bl
     from controller_fmu.interface import gain_name
-    from cosim import build_linear as bl
-    from cosim.cli import CLIError
-    from cosim.results import write_trajectory
-    from cosim.system import System, connect_by_name
+    from cosim.build.pythonfmus import LINEAR_FMU_NAME, build_linear_controller
+    from cosim.cli.main import CLIError
+    from cosim.master.rows import write_trajectory
+    from cosim.master.system import System, connect_by_name
     from plant_fmu.model import ArmParams
 
     say = (lambda *a, **k: None) if args.quiet else print
@@ -521,10 +522,10 @@ def cmd_compare(args) -> int:
     lqr_info = {"q": list(q), "r": r, "alpha": alpha, "r_choice": how, "target_peak_Nm": target,
                 "K": K.tolist(), "nominal_poles_max_real": float(poles.real.max()),
                 "sampled_loop_radius": bl.sampled_loop_radius(K, params, args.step)}
-    if args.fmus and (Path(args.fmus) / bl.FMU_NAME).is_file():
-        lin_fmu = Path(args.fmus) / bl.FMU_NAME
+    if args.fmus and (Path(args.fmus) / LINEAR_FMU_NAME).is_file():
+        lin_fmu = Path(args.fmus) / LINEAR_FMU_NAME
     else:
-        lin_fmu = bl.build_linear_controller(K, out / "fmus", {k: lqr_info[k] for k in ("q", "r", "alpha")})
+        lin_fmu = build_linear_controller(K, out / "fmus", {k: lqr_info[k] for k in ("q", "r", "alpha")})
         say(f"wrote {lin_fmu}")
     say(f"LQR: Q = diag({', '.join(f'{v:g}' for v in q)}), r = {r:.4g}, alpha = {alpha:g} 1/s ({how})")
     say(f"     K = [{', '.join(f'{v:.5g}' for v in K)}]")
@@ -559,7 +560,7 @@ def _clean(obj):
 
 def add_parser(subparsers) -> None:
     """Register ``compare`` on the subparsers of ``python -m cosim``."""
-    from cosim.cli import add_design_arguments
+    from cosim.cli.main import add_design_arguments
 
     p = subparsers.add_parser(
         "compare", help="T-S PDC vs an LQR baseline on the paper's scenario and set-point steps",

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from controller_fmu.tsmodel import TSModel
+from control_design.tsmodel import TSModel
 
 #: The paper's initial state (Sec. 6): arm at 2°, everything else at rest.
 PAPER_X0 = (0.0, 0.0, math.radians(2.0), 0.0, 0.0, 0.0)

@@ -12,9 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from control_design.synthesis import Design
 from controller_fmu import pdc
-from controller_fmu.design import Design
-from plant_fmu import guards, model
+from fmu_common import guards
+from plant_fmu import model
 
 
 @dataclass(frozen=True)

@@ -24,11 +24,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from cosim.build import BuildError, build_plant
+from cosim.build.pythonfmus import BuildError, build_plant
 
 MODEL_IDENTIFIER = "ArmPlantC"
 #: The C sources (armplant.c, CMakeLists.txt), in the repository next to the packages.
-SOURCE_DIR = Path(__file__).resolve().parent.parent / "plant_c"
+SOURCE_DIR = Path(__file__).resolve().parents[2] / "plant_c"
 HEADER_NAME = "armplant_vars.h"
 #: Seconds allowed for each cmake call.
 TIMEOUT_S = 300
@@ -256,7 +256,7 @@ def build_c_plant(out_dir: str | Path, *, python_fmu: str | Path | None = None,
         Folder for the FMU (created if needed).
     python_fmu : str or pathlib.Path, optional
         An ArmPlant.fmu whose modelDescription.xml defines the interface. By default
-        ArmPlant.fmu is built afresh (``cosim.build.build_plant``) in a temporary folder.
+        ArmPlant.fmu is built afresh (``cosim.build.pythonfmus.build_plant``) in a temporary folder.
     source_dir : str or pathlib.Path, optional
         Folder with ``armplant.c`` and ``CMakeLists.txt``; default the repository's ``plant_c/``.
 

@@ -40,7 +40,7 @@ def _load_params(path: str | None):
 
 
 def _x0(text: str | None):
-    from controller_fmu.lmi import PAPER_X0
+    from control_design.lmi import PAPER_X0
 
     if text is None:
         return PAPER_X0
@@ -55,9 +55,9 @@ def _x0(text: str | None):
 
 def make_design(args, progress=print):
     """Design from parsed ``design`` options (shared by ``design`` and ``build``)."""
-    from controller_fmu.design import max_alpha, synthesize
-    from controller_fmu.lmi import DesignOptions
-    from controller_fmu.tsmodel import Region, build_ts_model
+    from control_design.lmi import DesignOptions
+    from control_design.synthesis import max_alpha, synthesize
+    from control_design.tsmodel import Region, build_ts_model
 
     params = _load_params(args.params)
     try:
@@ -102,7 +102,7 @@ def add_design_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_design(args) -> int:
-    from controller_fmu.design import save_design
+    from control_design.synthesis import save_design
 
     design, wall = make_design(args)
     try:
@@ -123,9 +123,9 @@ def cmd_design(args) -> int:
 
 def cmd_simulate(args) -> int:
     """Design (or load) and run the in-process reference simulation of the paper's scenario."""
-    from controller_fmu.design import load_design, save_design
-    from cosim.metrics import PAPER_RESULTS, summarize
-    from cosim.reference import simulate_continuous
+    from control_design.synthesis import load_design, save_design
+    from cosim.analysis.metrics import PAPER_RESULTS, summarize
+    from cosim.analysis.reference import simulate_continuous
 
     if args.design:
         design = load_design(args.design)
@@ -137,7 +137,7 @@ def cmd_simulate(args) -> int:
     tr = simulate_continuous(design, design.options.x0, t_end=args.t_end)
     summary = summarize(tr.t, tr.x[:, 2], tr.x[:, 5], tr.tau)
     (out / "reference_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    from cosim.plots import plot_trajectory
+    from cosim.analysis.plots import plot_trajectory
 
     plot_trajectory(tr, out, title=f"{design.ts.structure}, {design.options.describe()}")
     print(f"{'':28s}{'paper':>12s}{'this run':>12s}")
@@ -151,8 +151,8 @@ def cmd_simulate(args) -> int:
 
 def cmd_build(args) -> int:
     """Build both FMUs from a design file (or the default design)."""
-    from controller_fmu.design import design_to_dict, load_design
-    from cosim.build import build_controller, build_plant
+    from control_design.synthesis import design_to_dict, load_design
+    from cosim.build.pythonfmus import build_controller, build_plant
 
     if args.design:
         design = load_design(args.design)
@@ -169,7 +169,7 @@ def cmd_build(args) -> int:
     print(f"wrote {plant}")
     print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
     if args.c_plant:
-        from cosim.build_c import build_c_plant
+        from cosim.build.native import build_c_plant
 
         print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
     return 0
@@ -177,12 +177,12 @@ def cmd_build(args) -> int:
 
 def cmd_run(args) -> int:
     """The main job: co-simulate, write results, print the paper comparison."""
-    from cosim import runner
-    from cosim.isolated import run_isolated
-    from cosim.metrics import PAPER_RESULTS
-    from cosim.results import plot_result, run_summary, write_summary
-    from cosim.sampling import step_warning
-    from cosim.system import SystemError_
+    from control_design.sampling import step_warning
+    from cosim.analysis.metrics import PAPER_RESULTS
+    from cosim.analysis.results import plot_result, run_summary, write_summary
+    from cosim.cli import run as runner
+    from cosim.master.isolated import run_isolated
+    from cosim.master.system import SystemError_
 
     say = (lambda *a, **k: None) if args.quiet else print
     if not (math.isfinite(args.step) and args.step > 0 and math.isfinite(args.t_end) and args.t_end > 0):
@@ -296,12 +296,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.set_defaults(func=cmd_simulate)
 
-    from cosim.compare import add_parser as add_compare_parser
+    from cosim.cli.compare import add_parser as add_compare_parser
 
     add_compare_parser(sub)
 
     def cmd_check(args) -> int:
-        from cosim.check import cmd_check  # lazily: importing fmpy is slow and only ``check`` needs it
+        from cosim.check.battery import cmd_check  # lazily: importing fmpy is slow and only ``check`` needs it
 
         return cmd_check(args)
 
@@ -316,8 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from controller_fmu.errors import DesignError  # not controller_fmu.design: that imports cvxpy
-    from cosim.build import BuildError
+    from control_design.errors import DesignError  # not control_design.synthesis: that imports cvxpy
+    from cosim.build.pythonfmus import BuildError
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller_fmu.lmi import _C_DELTA, _C_OMEGA, DesignOptions, pair_terms
-from controller_fmu.tsmodel import TSModel
+from control_design.lmi import _C_DELTA, _C_OMEGA, DesignOptions, pair_terms
+from control_design.tsmodel import TSModel
 
 
 @dataclass(frozen=True)

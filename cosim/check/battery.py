@@ -592,7 +592,7 @@ def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0)
     """
     if isolate:
         return _run_isolated(Path(path), timeout_s)
-    return _run_battery(Path(path))
+    return run_battery(Path(path))
 
 
 def _run_isolated(path: Path, timeout_s: float) -> list[CheckResult]:
@@ -629,7 +629,7 @@ def _exit_text(code: int) -> str:
     return f"exit status {code}"
 
 
-def _run_battery(path: Path, report: Callable[[CheckResult], None] | None = None) -> list[CheckResult]:
+def run_battery(path: Path, report: Callable[[CheckResult], None] | None = None) -> list[CheckResult]:
     """The battery in this process; ``report`` is called with each result as it is known."""
     results: list[CheckResult] = []
     # Check name -> the check whose failure stops everything that needs it.
@@ -708,13 +708,3 @@ def cmd_check(args: Any) -> int:
 
 
 __all__ = ["CHECKS", "CheckResult", "cmd_check", "format_table", "run_checks"]
-
-
-if __name__ == "__main__":  # the child process of run_checks: one JSON line per result
-    import json
-    import sys
-    from dataclasses import asdict
-
-    _run_battery(Path(sys.argv[1]), report=lambda r: print(json.dumps(asdict(r)), flush=True))
-    sys.stdout.flush()
-    os._exit(0)  # skip interpreter teardown: a broken FMU may have corrupted it

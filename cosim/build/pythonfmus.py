@@ -9,6 +9,7 @@ interpreter, and a shared name would let one FMU run the other's copy.
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 import tempfile
@@ -17,14 +18,22 @@ from dataclasses import asdict
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+import numpy as np
+
 import controller_fmu
+import controller_lin
+import fmu_common
 import plant_fmu
-from controller_fmu.interface import controller_units, gain_name
+from controller_fmu.interface import controller_units, gain_name, gain_unit
 from plant_fmu.interface import INTEGRATOR_PARAMETERS, UNIT_DEFINITIONS, plant_units
-from plant_fmu.model import ArmParams
+from plant_fmu.model import STATE_NAMES, STATE_UNITS, ArmParams
 
 PLANT_DIR = Path(plant_fmu.__file__).parent
 CONTROLLER_DIR = Path(controller_fmu.__file__).parent
+LIN_DIR = Path(controller_lin.__file__).parent
+COMMON_DIR = Path(fmu_common.__file__).parent
+LINEAR_FMU_NAME = f"{controller_lin.MODEL_NAME}.fmu"
+LINEAR_GAIN_FILE = "linctl_gain.json"  # the slave's resources/ file (controller_lin.slave.GAIN_FILE)
 
 
 class BuildError(Exception):
@@ -33,7 +42,7 @@ class BuildError(Exception):
 
 def _stage(dest: Path, slave: Path, slave_name: str, package: str, modules: list[Path]) -> Path:
     """Copy the slave script and runtime modules into ``dest`` with renamed imports."""
-    rename = re.compile(r"\b(plant_fmu|controller_fmu)\b")
+    rename = re.compile(r"\b(plant_fmu|controller_fmu|fmu_common)\b")
     pkg = dest / package
     pkg.mkdir(parents=True)
     (pkg / "__init__.py").write_text(f'"""Runtime modules of the {slave_name} FMU (generated)."""\n')
@@ -123,7 +132,8 @@ def build_plant(out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="armplant_") as tmp:
         script = _stage(Path(tmp), PLANT_DIR / "slave.py", "armplant_slave", "armplant_rt",
-                        [PLANT_DIR / n for n in ("model.py", "integrator.py", "interface.py", "guards.py")])
+                        [PLANT_DIR / "model.py", PLANT_DIR / "integrator.py", PLANT_DIR / "interface.py",
+                         COMMON_DIR / "guards.py"])
         fmu = _pythonfmu_build(script, Path(tmp) / "armplant_rt", [], out / "ArmPlant.fmu")
     defaults = asdict(ArmParams())
     defaults.update({name: info[1] for name, info in INTEGRATOR_PARAMETERS.items()})
@@ -137,7 +147,7 @@ def build_controller(design: dict, out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="tspdc_") as tmp:
         script = _stage(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt",
-                        [PLANT_DIR / "model.py", PLANT_DIR / "guards.py", CONTROLLER_DIR / "pdc.py",
+                        [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "pdc.py",
                          CONTROLLER_DIR / "interface.py"])
         design_file = Path(tmp) / "tspdc_design.json"
         design_file.write_text(json.dumps(design, indent=1))
@@ -156,3 +166,40 @@ def runtime_sources(fmu: str | Path) -> dict[str, str]:
     with zipfile.ZipFile(fmu) as z:
         return {n: z.read(n).decode() for n in z.namelist()
                 if n.startswith("resources/") and n.endswith(".py") and "/pythonfmu/" not in n}
+
+
+def linear_units() -> dict[str, str]:
+    """Unit of every Real variable of LinearController."""
+    units = dict(zip(STATE_NAMES, STATE_UNITS))
+    units.update({"theta_ref": "rad", "tau_in": "N.m", "tau_max": "N.m"})
+    units.update({gain_name(1, i): gain_unit(i) for i in range(1, 7)})
+    return units
+
+
+def build_linear_controller(K, out_dir: str | Path, info: dict | None = None) -> Path:
+    """Build ``LinearController.fmu`` with default gain row ``K`` (6 values, N·m/rad and
+    N·m·s/rad) into ``out_dir``; ``info`` (e.g. the LQR weights) is stored beside the gain
+    in ``resources/linctl_gain.json``. Returns the FMU's path."""
+    gains = [float(v) for v in np.asarray(K, dtype=float).ravel()]
+    if len(gains) != 6 or not all(math.isfinite(v) for v in gains):
+        raise ValueError(f"K must be 6 finite gains, got {K!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="linctl_") as tmp:
+        script = _stage(Path(tmp), LIN_DIR / "slave.py", "linctl_slave", "linctl_rt",
+                        [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "interface.py"])
+        gain_file = Path(tmp) / LINEAR_GAIN_FILE
+        gain_file.write_text(json.dumps({"format": "linctl-gain/1", "K": gains, **(info or {})}, indent=1))
+        fmu = _pythonfmu_build(script, Path(tmp) / "linctl_rt", [gain_file], out / LINEAR_FMU_NAME)
+    starts = {gain_name(1, i): k for i, k in enumerate(gains, start=1)}
+    _rewrite_model_description(fmu, linear_units(), starts)
+    return fmu
+
+
+def bundled_gain(fmu: str | Path) -> dict | None:
+    """The gain record bundled in a LinearController.fmu, or None for another FMU."""
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return json.loads(z.read(f"resources/{LINEAR_GAIN_FILE}"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
+        return None

@@ -1,4 +1,4 @@
-"""LQR gain at the nominal operating point and ``LinearController.fmu``.
+"""LQR gain at the nominal operating point: the baseline of ``LinearController.fmu``.
 
 The linear controller is the baseline the T–S PDC design is compared with
 (``python -m cosim compare``). Its gain is an LQR on the plant linearized at the
@@ -24,23 +24,13 @@ Default weights, chosen for a fair comparison with the default T–S design
 
 from __future__ import annotations
 
-import json
 import math
-import tempfile
-from pathlib import Path
 
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-import controller_lin
-from controller_fmu.interface import gain_name, gain_unit
-from cosim.build import CONTROLLER_DIR, PLANT_DIR, _pythonfmu_build, _rewrite_model_description, _stage
 from plant_fmu import model
-from plant_fmu.model import STATE_NAMES, STATE_UNITS, ArmParams
-
-LIN_DIR = Path(controller_lin.__file__).parent
-FMU_NAME = f"{controller_lin.MODEL_NAME}.fmu"
-GAIN_FILE = "linctl_gain.json"  # the slave's resources/ file (controller_lin.slave.GAIN_FILE)
+from plant_fmu.model import ArmParams
 
 #: Default state weights (diagonal of Q) and decay-rate shift (1/s); see the module docstring.
 DEFAULT_Q = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
@@ -162,42 +152,3 @@ def match_peak_r(target_peak: float, params: ArmParams | None = None, q=DEFAULT_
         else:
             hi = mid
     return float(10.0 ** hi)
-
-
-def linear_units() -> dict[str, str]:
-    """Unit of every Real variable of LinearController."""
-    units = dict(zip(STATE_NAMES, STATE_UNITS))
-    units.update({"theta_ref": "rad", "tau_in": "N.m", "tau_max": "N.m"})
-    units.update({gain_name(1, i): gain_unit(i) for i in range(1, 7)})
-    return units
-
-
-def build_linear_controller(K, out_dir: str | Path, info: dict | None = None) -> Path:
-    """Build ``LinearController.fmu`` with default gain row ``K`` (6 values, N·m/rad and
-    N·m·s/rad) into ``out_dir``; ``info`` (e.g. the LQR weights) is stored beside the gain
-    in ``resources/linctl_gain.json``. Returns the FMU's path."""
-    gains = [float(v) for v in np.asarray(K, dtype=float).ravel()]
-    if len(gains) != 6 or not all(math.isfinite(v) for v in gains):
-        raise ValueError(f"K must be 6 finite gains, got {K!r}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="linctl_") as tmp:
-        script = _stage(Path(tmp), LIN_DIR / "slave.py", "linctl_slave", "linctl_rt",
-                        [PLANT_DIR / "model.py", PLANT_DIR / "guards.py", CONTROLLER_DIR / "interface.py"])
-        gain_file = Path(tmp) / GAIN_FILE
-        gain_file.write_text(json.dumps({"format": "linctl-gain/1", "K": gains, **(info or {})}, indent=1))
-        fmu = _pythonfmu_build(script, Path(tmp) / "linctl_rt", [gain_file], out / FMU_NAME)
-    starts = {gain_name(1, i): k for i, k in enumerate(gains, start=1)}
-    _rewrite_model_description(fmu, linear_units(), starts)
-    return fmu
-
-
-def bundled_gain(fmu: str | Path) -> dict | None:
-    """The gain record bundled in a LinearController.fmu, or None for another FMU."""
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(fmu) as z:
-            return json.loads(z.read(f"resources/{GAIN_FILE}"))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
-        return None

@@ -16,7 +16,7 @@ def plot_trajectory(tr, out: Path, title: str = "", theta_ref: float = 0.0) -> l
     weights.png into ``out``."""
     out = Path(out)
     files = []
-    from cosim.metrics import settling_time
+    from cosim.analysis.metrics import settling_time
 
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
     a1.plot(tr.t, np.degrees(tr.x[:, 2]), label="θ_arm")
