@@ -35,7 +35,7 @@ from functools import partial
 from pathlib import Path
 
 from bench.common import table, write
-from cosim.cli.run import PAPER_START
+from control_design.scenario import PAPER_START
 from cosim.master.loop import run
 from cosim.master.system import System, connect_by_name, write_ssd
 
@@ -47,8 +47,9 @@ TARGET_RTF = 25.0
 
 def build_fmus(out: Path) -> Path:
     """The default design, ArmPlant.fmu, TSPDCController.fmu and ArmPlantC.fmu into ``out``."""
-    from control_design.lmi import DesignOptions
-    from control_design.synthesis import design_to_dict, synthesize
+    from control_design.conditions import DesignOptions
+    from control_design.design import design_to_dict
+    from control_design.synthesis import synthesize
     from control_design.tsmodel import build_ts_model
     from cosim.build.native import build_c_plant
     from cosim.build.pythonfmus import build_controller, build_plant

@@ -8,8 +8,9 @@ from __future__ import annotations
 import time
 
 from bench.common import table, write
-from control_design.lmi import DesignOptions
-from control_design.synthesis import DesignError, max_alpha
+from control_design.conditions import DesignOptions
+from control_design.errors import DesignError
+from control_design.synthesis import max_alpha
 from control_design.tsmodel import build_ts_model
 
 MUS = (2.0, 5.0, 10.0, 20.0, 50.0, None)

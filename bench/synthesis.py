@@ -16,19 +16,20 @@ import cvxpy as cp
 
 from bench.common import table, write
 from control_design import lmi
-from control_design.lmi import DesignOptions
-from control_design.synthesis import DesignError, _solve, max_alpha
+from control_design.conditions import DesignOptions
+from control_design.errors import DesignError
+from control_design.synthesis import max_alpha, solve_problem
 from control_design.tsmodel import build_ts_model
 from control_design.verify import verify_design
 
 CASES = {"alpha=3": DesignOptions(alpha=3.0, mu=None, contain_region=False), "alpha=3, mu=10": DesignOptions()}
 
 
-def one_solve(ts, options, solver):
+def onesolve_problem(ts, options, solver):
     t0 = time.perf_counter()
     lp = lmi.build_problem(ts, options, lmi.default_scaling(ts, options))
     t1 = time.perf_counter()
-    status, margin, _ = _solve(lp, solver)
+    status, margin, _ = solve_problem(lp, solver)
     t2 = time.perf_counter()
     verified, max_eig = False, float("nan")
     if lp.X.value is not None:
@@ -46,7 +47,7 @@ def run(repeat: int, solvers: list[str], structures: list[str]) -> dict:
         ts = build_ts_model(structure=structure)
         for case, options in CASES.items():
             for solver in solvers:
-                runs = [one_solve(ts, options, solver) for _ in range(repeat if solver == "CLARABEL" else 1)]
+                runs = [onesolve_problem(ts, options, solver) for _ in range(repeat if solver == "CLARABEL" else 1)]
                 med = {k: statistics.median(r[k] for r in runs) for k in ("build_s", "solve_s", "verify_s")}
                 out["solves"].append({"structure": structure, "case": case, "solver": solver, **med,
                                       "total_s": sum(med.values()), "status": runs[-1]["status"],

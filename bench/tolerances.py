@@ -19,7 +19,7 @@ import argparse
 import numpy as np
 
 from bench.common import table, write
-from control_design.lmi import DesignOptions
+from control_design.conditions import DesignOptions
 from control_design.synthesis import synthesize
 from control_design.tsmodel import build_ts_model
 from controller_fmu import pdc

@@ -15,65 +15,8 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
+from control_design.conditions import C_DELTA, C_OMEGA, DesignOptions, pair_conditions, pair_terms
 from control_design.tsmodel import TSModel
-
-#: The paper's initial state (Sec. 6): arm at 2°, everything else at rest.
-PAPER_X0 = (0.0, 0.0, math.radians(2.0), 0.0, 0.0, 0.0)
-
-#: Unit vectors c of the region slabs |cᵀx| ≤ b: Δ = θm − θg and ωm.
-_C_DELTA = np.array([1.0, -1.0, 0.0, 0.0, 0.0, 0.0])
-_C_OMEGA = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
-
-
-@dataclass(frozen=True)
-class DesignOptions:
-    """What the design must guarantee.
-
-    Parameters
-    ----------
-    alpha : float
-        Decay rate (1/s): V̇ ≤ −2αV. 0 gives the paper's Eqs. 35–37.
-    mu : float or None
-        Bound on |τ_in| (N·m) for trajectories from ``x0`` (Tanaka & Wang, Thm. 11).
-    x0 : tuple of 6 floats
-        Initial state (rad, rad/s) for the input bound and the ellipsoid.
-    relaxed : bool
-        Use the relaxed conditions of Tuan et al. (2001) instead of Eq. 36.
-    pole_radius : float or None
-        Closed-loop poles of every vertex pair inside the disk |λ| < r (1/s).
-    contain_region : bool
-        Keep the invariant ellipsoid {xᵀPx ≤ 1} inside the operating region
-        (needs ``x0``; makes the T–S model, and so the guarantee, valid on it).
-    """
-
-    alpha: float = 3.0
-    mu: float | None = 10.0
-    x0: tuple[float, ...] = PAPER_X0
-    relaxed: bool = False
-    pole_radius: float | None = None
-    contain_region: bool = True
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.alpha) and self.alpha >= 0.0):
-            raise ValueError(f"alpha must be >= 0 (1/s), got {self.alpha!r}")
-        if self.mu is not None and not (math.isfinite(self.mu) and self.mu > 0.0):
-            raise ValueError(f"mu must be > 0 (N.m), got {self.mu!r}")
-        if self.pole_radius is not None and not (math.isfinite(self.pole_radius) and self.pole_radius > 0):
-            raise ValueError(f"pole radius must be > 0 (1/s), got {self.pole_radius!r}")
-        if len(self.x0) != 6 or not all(math.isfinite(v) for v in self.x0):
-            raise ValueError(f"x0 must be 6 finite numbers, got {self.x0!r}")
-
-    def describe(self) -> str:
-        parts = [f"alpha={self.alpha:g}"]
-        if self.mu is not None:
-            parts.append(f"mu={self.mu:g} N.m")
-        if self.relaxed:
-            parts.append("relaxed")
-        if self.pole_radius is not None:
-            parts.append(f"pole radius={self.pole_radius:g}")
-        if self.contain_region:
-            parts.append("ellipsoid in region")
-        return ", ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -118,20 +61,6 @@ class LMIProblem:
     labels: list = field(default_factory=list)
 
 
-def pair_terms(r: int, relaxed: bool):
-    """Index pairs of the negativity conditions.
-
-    Basic (Eqs. 35–36): (i, i) for all i and (i, j) for i < j, with Gᵢⱼ + Gⱼᵢ.
-    Relaxed (Tuan et al. 2001): (i, i), and for i ≠ j, 2/(r−1)·Gᵢᵢ + Gᵢⱼ + Gⱼᵢ.
-    """
-    pairs = [(i, i) for i in range(r)]
-    if relaxed:
-        pairs += [(i, j) for i in range(r) for j in range(r) if i != j]
-    else:
-        pairs += [(i, j) for i in range(r) for j in range(i + 1, r)]
-    return pairs
-
-
 SMARGIN_CAP = 1
 X_CAP = 100.0  # normalization X ≤ X_CAP·I in scaled units; x0 has scaled size 1
 HARD_MARGIN = 1e-6  # relative slack kept on the bound LMIs so that solver tolerance cannot break them
@@ -158,13 +87,7 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling) -> LMIP
 
     cons = [X >> 1e-6 * I, X << X_CAP * I, s <= SMARGIN_CAP]
     labels = []
-    for i, j in pair_terms(r, options.relaxed):
-        if i == j:
-            term = Y(i, i)
-        elif options.relaxed:
-            term = (2.0 / (r - 1)) * Y(i, i) + Y(i, j) + Y(j, i)
-        else:
-            term = Y(i, j) + Y(j, i)
+    for i, j, term in pair_conditions(r, options.relaxed, Y):
         cons.append(term << -s * I)
         labels.append(f"stability ({i + 1},{j + 1})")
 
@@ -185,7 +108,7 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling) -> LMIP
             cons.append(cp.bmat([[X, M[j].T], [M[j], mu2 * np.ones((1, 1))]]) >> 0)
             labels.append(f"input bound rule {j + 1}")
     if options.contain_region:
-        for c, b in ((_C_DELTA, ts.region.delta_max), (_C_OMEGA, ts.region.omega_max)):
+        for c, b in ((C_DELTA, ts.region.delta_max), (C_OMEGA, ts.region.omega_max)):
             cs = S.T @ c
             cons.append(cs @ X @ cs <= (1 - HARD_MARGIN) * b * b)
             labels.append("ellipsoid in region")

@@ -29,15 +29,15 @@ import math
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
+from control_design.sampling import zoh
+from control_design.scenario import DEFAULT_ALPHA, PAPER_X0
 from plant_fmu import model
 from plant_fmu.model import ArmParams
 
-#: Default state weights (diagonal of Q) and decay-rate shift (1/s); see the module docstring.
+#: Default state weights (diagonal of Q); the decay-rate shift is the T–S default α (see the module docstring).
 DEFAULT_Q = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
-DEFAULT_ALPHA = 3.0
 #: r (1/(N·m)²) that matches the default T–S design's peak torque on the paper scenario.
 DEFAULT_R = 5.349e-3
-PAPER_X0 = (0.0, 0.0, math.radians(2.0), 0.0, 0.0, 0.0)
 
 
 def nominal_linearization(params: ArmParams | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -107,18 +107,14 @@ def sampled_loop_radius(K, params: ArmParams | None = None, h: float = 1e-3, ome
     """Largest |z| of the zero-order-hold loop x⁺ = (Ad + Bd K) x of the plant linearized at
     Δ = 0 with the friction secant at ω = 0 and at ``omega_max`` (the two ends of its range).
     ≥ 1 means that the sampled loop (communication step h) is unstable there."""
-    from scipy.linalg import expm
-
     p = params or ArmParams()
     k = np.asarray(K, dtype=float).reshape(1, 6)
     B = np.array(model.input_vector(p)).reshape(6, 1)
     radius = 0.0
     for K_f in (model.friction_secant(p, 0.0), model.friction_secant(p, omega_max)):
         A = np.array(model.state_matrix(p, model.gearbox_stiffness(p, 0.0), K_f))
-        M = np.zeros((7, 7))
-        M[:6, :6], M[:6, 6:] = A, B
-        E = expm(M * h)
-        radius = max(radius, float(np.abs(np.linalg.eigvals(E[:6, :6] + E[:6, 6:] @ k)).max()))
+        Phi, Gam = zoh(A, B, h)
+        radius = max(radius, float(np.abs(np.linalg.eigvals(Phi + Gam @ k)).max()))
     return radius
 
 

@@ -1,9 +1,20 @@
-"""Is the design's sampled loop stable at the master's step? (zero-order hold, per vertex)."""
+"""The sampled loop: zero-order-hold discretization, and whether a design's loop is stable at the master's step."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import expm
+
+
+def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization x⁺ = Φx + Γu of ẋ = Ax + Bu over a step of h (s).
+
+    A is n×n, B is n×m; returns Φ = e^{Ah} (n×n) and Γ = ∫₀ʰ e^{As} ds B (n×m), both from one
+    matrix exponential of the augmented system.
+    """
+    n, m = B.shape
+    M = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * h)
+    return M[:n, :n], M[:n, n:]
 
 
 def sampled_vertex_radius(A: np.ndarray, B: np.ndarray, K: np.ndarray, h: float, delay_steps: int) -> float:
@@ -13,11 +24,10 @@ def sampled_vertex_radius(A: np.ndarray, B: np.ndarray, K: np.ndarray, h: float,
     that at least one local loop is unstable at this step (necessary, not sufficient, for the
     fuzzy loop).
     """
-    n, m = B.shape
+    m = B.shape[1]
     worst = 0.0
     for Aj, Kj in zip(A, K):
-        M = expm(np.block([[Aj, B], [np.zeros((m, n + m))]]) * h)
-        Phi, Gam = M[:n, :n], M[:n, n:]
+        Phi, Gam = zoh(Aj, B, h)
         Kj = np.atleast_2d(Kj)
         if delay_steps == 0:
             closed = Phi + Gam @ Kj

@@ -1,56 +1,29 @@
-"""PDC design: solve the LMIs, verify the result, retry on numerical trouble.
+"""PDC synthesis: solve the LMIs, verify the result, retry on numerical trouble.
 
 ``synthesize`` returns only verified designs; it raises ``InfeasibleError`` when
 the options cannot be met and ``SolverFailure`` when no solver could tell.
+``max_alpha`` bisects on the decay rate over one compiled problem.
 """
 
 from __future__ import annotations
 
-import json
-import math
 import time
 import warnings
-from dataclasses import asdict, dataclass, replace
-from pathlib import Path
+from dataclasses import replace
 
 import cvxpy as cp
 import numpy as np
 
 from control_design import lmi
+from control_design.conditions import DesignOptions
+from control_design.design import Design
 from control_design.errors import DesignError, InfeasibleError, SolverFailure
-from control_design.lmi import DesignOptions, LMIProblem
-from control_design.tsmodel import Region, TSModel, build_ts_model
-from control_design.verify import Verification, verify_design
-from plant_fmu.model import ArmParams
+from control_design.lmi import LMIProblem
+from control_design.scenario import DEFAULT_SOLVER
+from control_design.tsmodel import TSModel
+from control_design.verify import verify_design
 
-FORMAT = "ts-pdc-design/1"
-__all__ = ["Design", "DesignError", "InfeasibleError", "SolverFailure", "load_design", "max_alpha", "save_design",
-           "synthesize"]
-
-
-@dataclass(frozen=True)
-class Design:
-    """A verified PDC design.
-
-    ``K`` has shape (r, 6), rows in the paper's rule order (N·m/rad, N·m·s/rad);
-    ``P`` (6×6) is the common Lyapunov matrix (V = xᵀPx).
-    """
-
-    ts: TSModel
-    options: DesignOptions
-    P: np.ndarray
-    K: np.ndarray
-    solver: str
-    build_time_s: float
-    solve_time_s: float
-    verification: Verification
-    notes: tuple[str, ...] = ()
-
-    @property
-    def closed_loop_radius(self) -> float:
-        """Largest |λ| (1/s) of the vertex closed loops Aⱼ + B Kⱼ."""
-        return float(max(np.abs(np.linalg.eigvals(A + self.ts.B @ K[None, :])).max()
-                         for A, K in zip(self.ts.A, self.K)))
+__all__ = ["max_alpha", "solve_problem", "synthesize"]
 
 
 def _check_x0_in_region(ts: TSModel, options: DesignOptions) -> None:
@@ -62,7 +35,7 @@ def _check_x0_in_region(ts: TSModel, options: DesignOptions) -> None:
         )
 
 
-def _solve(lp: LMIProblem, solver: str) -> tuple[str, float | None, float]:
+def solve_problem(lp: LMIProblem, solver: str) -> tuple[str, float | None, float]:
     """Solve in place; return (status, margin, seconds). Never raises on solver trouble."""
     t = time.perf_counter()
     try:
@@ -88,7 +61,7 @@ def _margin_is_positive(margin: float | None) -> bool:
     return margin is not None and margin > 1e-6 * lmi.SMARGIN_CAP
 
 
-def synthesize(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL") -> Design:
+def synthesize(ts: TSModel, options: DesignOptions, solver: str = DEFAULT_SOLVER) -> Design:
     """Solve the PDC LMIs for ``ts`` and ``options`` and return a verified design."""
     _check_x0_in_region(ts, options)
     notes: list[str] = []
@@ -98,7 +71,7 @@ def synthesize(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL") ->
         t = time.perf_counter()
         lp = lmi.build_problem(ts, options, scaling)
         build = time.perf_counter() - t
-        status, margin, solve = _solve(lp, name)
+        status, margin, solve = solve_problem(lp, name)
         design = _accept(ts, options, lp, name, status, margin, build, solve, notes)
         if design is not None:
             return design
@@ -124,7 +97,7 @@ def _accept(ts, options, lp, name, status, margin, build, solve, notes) -> Desig
                   build, solve, check, tuple(notes))
 
 
-def max_alpha(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL",
+def max_alpha(ts: TSModel, options: DesignOptions, solver: str = DEFAULT_SOLVER,
               rel_tol: float = 0.02, alpha_cap: float = 1e4, progress=None) -> Design:
     """Largest decay rate α (1/s) meeting the other options, by bisection.
 
@@ -140,7 +113,7 @@ def max_alpha(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL",
     def feasible(alpha: float) -> Design | None:
         nonlocal solve_total
         lp.alpha.value = alpha / lp.scaling.w
-        status, margin, solve = _solve(lp, solver)
+        status, margin, solve = solve_problem(lp, solver)
         solve_total += solve
         if progress:
             progress(alpha, status, margin)
@@ -165,66 +138,3 @@ def max_alpha(ts: TSModel, options: DesignOptions, solver: str = "CLARABEL",
             best, lo = d, mid
     return replace(best, build_time_s=build, solve_time_s=solve_total,
                    notes=best.notes + (f"max-alpha bisection: alpha in [{lo:.4g}, {hi:.4g}) 1/s",))
-
-
-# --- JSON ------------------------------------------------------------------------------------
-
-def design_to_dict(d: Design) -> dict:
-    ts = d.ts
-    return {
-        "format": FORMAT,
-        "structure": ts.structure,
-        "premises": [{"name": n, "z_min": lo, "z_max": hi} for n, lo, hi in zip(ts.premises, ts.z_min, ts.z_max)],
-        "rules": list(ts.labels),
-        "gains": d.K.tolist(),
-        "P": d.P.tolist(),
-        "options": {**asdict(d.options), "x0": list(d.options.x0)},
-        "params": asdict(ts.params),
-        "region": asdict(ts.region),
-        "solver": d.solver,
-        "build_time_s": d.build_time_s,
-        "solve_time_s": d.solve_time_s,
-        "closed_loop_radius": d.closed_loop_radius,
-        "verification": d.verification.to_dict(),
-        "notes": list(d.notes),
-    }
-
-
-def save_design(d: Design, path: str | Path) -> None:
-    Path(path).write_text(json.dumps(design_to_dict(d), indent=2) + "\n")
-
-
-def load_design(path: str | Path) -> Design:
-    """Read a design file, rebuilding the T–S model and re-verifying the gains.
-
-    Raises ``DesignError`` with one line when the file is missing, malformed,
-    or does not verify.
-    """
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DesignError(f"design file not found: {path}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DesignError(f"design file {path} is not valid JSON: {e}") from None
-    try:
-        if data.get("format") != FORMAT:
-            raise ValueError(f"format is {data.get('format')!r}, expected {FORMAT!r}")
-        ts = build_ts_model(ArmParams.from_dict(data["params"]), data["structure"], Region(**data["region"]))
-        opts = dict(data["options"])
-        opts["x0"] = tuple(float(v) for v in opts["x0"])
-        options = DesignOptions(**opts)
-        K = np.array(data["gains"], dtype=float)
-        P = np.array(data["P"], dtype=float)
-        if K.shape != (ts.n_rules, 6) or P.shape != (6, 6):
-            raise ValueError(f"gains must be {ts.n_rules}x6 and P 6x6, got {K.shape} and {P.shape}")
-        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(P))):
-            raise ValueError("gains and P must be finite")
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
-        msg = f"missing field {e}" if isinstance(e, KeyError) else str(e)
-        raise DesignError(f"design file {path} is malformed: {msg}") from None
-    check = verify_design(ts, options, P, K)
-    if not check.verified:
-        raise DesignError(f"design file {path} fails verification: {'; '.join(check.failures)}")
-    return Design(ts, options, P, K, str(data.get("solver", "?")), float(data.get("build_time_s", math.nan)),
-                  float(data.get("solve_time_s", math.nan)), check, tuple(data.get("notes", ())))

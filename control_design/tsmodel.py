@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from control_design.scenario import DEFAULT_DELTA_MAX, DEFAULT_OMEGA_MAX, DEFAULT_STRUCTURE
 from controller_fmu import pdc
 from plant_fmu import model
 from plant_fmu.model import ArmParams
@@ -24,8 +25,8 @@ from plant_fmu.model import ArmParams
 class Region:
     """Operating region |Δ| ≤ delta_max (rad), |ωm| ≤ omega_max (rad/s)."""
 
-    delta_max: float = 2.0 * math.pi
-    omega_max: float = 10.0
+    delta_max: float = DEFAULT_DELTA_MAX
+    omega_max: float = DEFAULT_OMEGA_MAX
 
     def __post_init__(self) -> None:
         for name in ("delta_max", "omega_max"):
@@ -154,7 +155,7 @@ def rule_labels(premises) -> tuple[str, ...]:
 
 
 def build_ts_model(
-    params: ArmParams | None = None, structure: str = "paper16", region: Region | None = None
+    params: ArmParams | None = None, structure: str = DEFAULT_STRUCTURE, region: Region | None = None
 ) -> TSModel:
     """Sector-nonlinearity T–S model of the arm for ``structure`` over ``region``."""
     params = params or ArmParams()

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_design.lmi import _C_DELTA, _C_OMEGA, DesignOptions, pair_terms
+from control_design.conditions import C_DELTA, C_OMEGA, DesignOptions, pair_conditions, pair_terms
 from control_design.tsmodel import TSModel
 
 
@@ -54,13 +54,7 @@ def verify_design(ts: TSModel, options: DesignOptions, P: np.ndarray, K: np.ndar
 
     n_lmis = 1  # P > 0
     max_eig = -np.inf
-    for i, j in pair_terms(r, options.relaxed):
-        if i == j:
-            term = H(i, i)
-        elif options.relaxed:
-            term = (2.0 / (r - 1)) * H(i, i) + H(i, j) + H(j, i)
-        else:
-            term = H(i, j) + H(j, i)
+    for _, _, term in pair_conditions(r, options.relaxed, H):
         N = Li @ term @ Li.T
         max_eig = max(max_eig, float(np.linalg.eigvalsh(0.5 * (N + N.T)).max()))
         n_lmis += 1
@@ -91,8 +85,8 @@ def verify_design(ts: TSModel, options: DesignOptions, P: np.ndarray, K: np.ndar
             failures.append(f"input bound violated: max |K_j x| on the ellipsoid = {max_u:.6g} > mu")
     if options.contain_region:
         region_use = max(
-            float(np.sqrt(_C_DELTA @ X @ _C_DELTA)) / ts.region.delta_max,
-            float(np.sqrt(_C_OMEGA @ X @ _C_OMEGA)) / ts.region.omega_max,
+            float(np.sqrt(C_DELTA @ X @ C_DELTA)) / ts.region.delta_max,
+            float(np.sqrt(C_OMEGA @ X @ C_OMEGA)) / ts.region.omega_max,
         )
         n_lmis += 2
         if not region_use <= 1.0:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from control_design.lmi import DesignOptions
-from control_design.synthesis import Design, design_to_dict, synthesize
+from control_design.conditions import DesignOptions
+from control_design.design import Design, design_to_dict
+from control_design.synthesis import synthesize
 from control_design.tsmodel import build_ts_model
 
 

@@ -21,7 +21,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 from zoh import fmu_zoh, rough_torque, scipy_zoh
 
-from control_design.lmi import PAPER_X0
+from control_design.scenario import PAPER_X0
 from cosim.analysis.reference import simulate_sampled
 from cosim.build.native import SOURCE_DIR, build_c_plant
 from cosim.build.pythonfmus import BuildError

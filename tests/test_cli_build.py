@@ -9,7 +9,7 @@ import sys
 import pytest
 from fmpy import read_model_description
 
-from control_design.synthesis import save_design
+from control_design.design import save_design
 
 
 def cosim(*args, cwd):

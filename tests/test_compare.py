@@ -328,7 +328,7 @@ def test_compare_figures_match_a_recomputation_from_the_trajectories(compare_run
 
 
 def test_compare_table_names_the_winner(compare_run):
-    from cosim.cli.compare import format_table
+    from cosim.analysis.report import format_table
 
     _, _, report = compare_run
     table = format_table(report)

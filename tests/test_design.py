@@ -10,17 +10,12 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from control_design import lmi
-from control_design.lmi import PAPER_X0, DesignOptions
-from control_design.synthesis import (
-    DesignError,
-    InfeasibleError,
-    SolverFailure,
-    load_design,
-    max_alpha,
-    save_design,
-    synthesize,
-)
+from control_design import conditions, lmi
+from control_design.conditions import DesignOptions
+from control_design.design import load_design, save_design
+from control_design.errors import DesignError, InfeasibleError, SolverFailure
+from control_design.scenario import PAPER_X0
+from control_design.synthesis import max_alpha, synthesize
 from control_design.tsmodel import Region, build_ts_model
 from control_design.verify import verify_design
 
@@ -124,7 +119,7 @@ def test_default_design_paper16(ts16, design16):
     assert PAPER_X0[2] == pytest.approx(math.radians(2.0)) and PAPER_X0[:2] == (0.0, 0.0)
     n, worst = check_numpy(ts16, d.P, d.K, 3.0, 10.0, PAPER_X0)
     assert n == 16 + math.comb(16, 2) == 136
-    assert len(lmi.pair_terms(16, relaxed=False)) == 136
+    assert len(conditions.pair_terms(16, relaxed=False)) == 136
     # verify_design's count: P > 0, 136 stability, x0 in the ellipsoid, 16 input bounds, 2 slabs
     assert d.verification.n_lmis == 1 + 136 + 1 + 16 + 2
     # and verify_design's number is the same eigenvalue as the independent one
@@ -226,7 +221,7 @@ def test_relaxed_reduced4(ts4):
     assert d.verification.verified
     n, _ = check_numpy(ts4, d.P, d.K, 3.0, 10.0, PAPER_X0, relaxed=True)
     assert n == 4 + 12
-    assert len(lmi.pair_terms(4, relaxed=True)) == 16
+    assert len(conditions.pair_terms(4, relaxed=True)) == 16
     assert d.verification.n_lmis == 1 + 16 + 1 + 4 + 2
 
 
@@ -282,7 +277,7 @@ def _write(tmp_path, data, name="bad.json"):
 
 
 def _mutations(design):
-    from control_design.synthesis import design_to_dict
+    from control_design.design import design_to_dict
 
     base = design_to_dict(design)
 

@@ -10,7 +10,7 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
-from control_design.lmi import PAPER_X0
+from control_design.scenario import PAPER_X0
 from controller_fmu.interface import gain_name
 from cosim.analysis.reference import simulate_sampled
 from cosim.master.fmu import FMUError

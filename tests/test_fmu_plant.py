@@ -12,7 +12,7 @@ from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
 from zoh import fmu_zoh, rough_torque, scipy_zoh
 
-from control_design.lmi import PAPER_X0
+from control_design.scenario import PAPER_X0
 from cosim.analysis.reference import simulate_sampled
 from cosim.build.pythonfmus import runtime_sources
 from cosim.master.fmu import FMUError

@@ -16,7 +16,7 @@ import time
 import pytest
 from pythonfmu import Fmi2Slave
 
-from control_design.synthesis import design_to_dict
+from control_design.design import design_to_dict
 from controller_fmu import pdc
 from controller_fmu.slave import DESIGN_FILE, TSPDCController
 from cosim.master.fmu import FMUError

@@ -17,7 +17,7 @@ import pytest
 
 pytest.importorskip("libcosimpy")
 
-from cosim.cli.run import PAPER_START  # noqa: E402
+from control_design.scenario import PAPER_START  # noqa: E402
 from cosim.master.libcosim import run_libcosim  # noqa: E402
 from cosim.master.loop import run  # noqa: E402
 from cosim.master.system import System, SystemError_, connect_by_name, read_system, write_ssd  # noqa: E402

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from control_design.lmi import PAPER_X0
+from control_design.design import design_to_dict
 from control_design.sampling import step_warning
-from control_design.synthesis import design_to_dict
+from control_design.scenario import PAPER_X0
 from cosim.analysis.reference import simulate_sampled
 from cosim.master.loop import Schedule, run
 from cosim.master.system import Connection, System, SystemError_, check_system, connect_by_name, read_system, write_ssd

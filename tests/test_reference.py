@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from control_design.lmi import PAPER_X0, DesignOptions
+from control_design.conditions import DesignOptions
+from control_design.scenario import PAPER_X0
 from control_design.synthesis import synthesize
 from control_design.tsmodel import build_ts_model
 from cosim.analysis.metrics import settling_time, summarize

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-#: The paper's reported results (Sec. 7, Figs. 2–3).
-PAPER_RESULTS = {"settling_time_s": 1.5, "peak_torque_Nm": 7880.0, "peak_arm_velocity_rad_s": 7.8}
+from control_design.scenario import PAPER_RESULTS
+
+#: The figures compared with the paper's, in table order: summary key -> label.
+PAPER_FIGURES = (("settling_time_s", "settling time (2 %) [s]"),
+                 ("peak_arm_velocity_rad_s", "peak arm velocity [rad/s]"),
+                 ("peak_torque_Nm", "peak motor torque [N.m]"))
 
 
 def settling_time(t, error, band: float = 0.02) -> float:
@@ -32,3 +36,10 @@ def summarize(t, theta_arm, omega_arm, tau, theta_ref: float = 0.0) -> dict:
         "peak_arm_velocity_rad_s": float(np.max(np.abs(omega_arm))),
         "final_arm_error_rad": float(err[-1]),
     }
+
+
+def paper_comparison(summary: dict) -> list[str]:
+    """The lines of the "paper vs this run" table of a :func:`summarize` result."""
+    lines = [f"{'':28s}{'paper':>12s}{'this run':>12s}"]
+    lines += [f"{label:28s}{PAPER_RESULTS[key]:12.4g}{summary[key]:12.4g}" for key, label in PAPER_FIGURES]
+    return lines

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from control_design.synthesis import Design
+from control_design.design import Design
 from controller_fmu import pdc
 from fmu_common import guards
 from plant_fmu import model

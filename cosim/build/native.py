@@ -24,7 +24,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from cosim.build.pythonfmus import BuildError, build_plant
+from cosim.build import BuildError
+from cosim.build.pythonfmus import build_plant
 
 MODEL_IDENTIFIER = "ArmPlantC"
 #: The C sources (armplant.c, CMakeLists.txt), in the repository next to the packages.

@@ -25,6 +25,7 @@ import controller_lin
 import fmu_common
 import plant_fmu
 from controller_fmu.interface import controller_units, gain_name, gain_unit
+from cosim.build import BuildError
 from plant_fmu.interface import INTEGRATOR_PARAMETERS, UNIT_DEFINITIONS, plant_units
 from plant_fmu.model import STATE_NAMES, STATE_UNITS, ArmParams
 
@@ -32,12 +33,10 @@ PLANT_DIR = Path(plant_fmu.__file__).parent
 CONTROLLER_DIR = Path(controller_fmu.__file__).parent
 LIN_DIR = Path(controller_lin.__file__).parent
 COMMON_DIR = Path(fmu_common.__file__).parent
+#: The design bundled in TSPDCController.fmu, under resources/ (controller_fmu.slave.DESIGN_FILE).
+CONTROLLER_DESIGN_FILE = "tspdc_design.json"
 LINEAR_FMU_NAME = f"{controller_lin.MODEL_NAME}.fmu"
 LINEAR_GAIN_FILE = "linctl_gain.json"  # the slave's resources/ file (controller_lin.slave.GAIN_FILE)
-
-
-class BuildError(Exception):
-    pass
 
 
 def _stage(dest: Path, slave: Path, slave_name: str, package: str, modules: list[Path]) -> Path:
@@ -149,7 +148,7 @@ def build_controller(design: dict, out_dir: str | Path) -> Path:
         script = _stage(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt",
                         [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "pdc.py",
                          CONTROLLER_DIR / "interface.py"])
-        design_file = Path(tmp) / "tspdc_design.json"
+        design_file = Path(tmp) / CONTROLLER_DESIGN_FILE
         design_file.write_text(json.dumps(design, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], out / "TSPDCController.fmu")
     starts = dict(design["params"])
@@ -196,10 +195,10 @@ def build_linear_controller(K, out_dir: str | Path, info: dict | None = None) ->
     return fmu
 
 
-def bundled_gain(fmu: str | Path) -> dict | None:
-    """The gain record bundled in a LinearController.fmu, or None for another FMU."""
+def bundled_design(fmu: str | Path) -> dict | None:
+    """The design (JSON dict) bundled in one of our TSPDCController FMUs, or None for another FMU."""
     try:
         with zipfile.ZipFile(fmu) as z:
-            return json.loads(z.read(f"resources/{LINEAR_GAIN_FILE}"))
+            return json.loads(z.read(f"resources/{CONTROLLER_DESIGN_FILE}"))
     except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
         return None

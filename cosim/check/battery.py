@@ -21,7 +21,6 @@ import zipfile
 import zlib
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
-from ctypes import byref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,10 +31,6 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2False,
     fmi2Fatal,
     fmi2OK,
@@ -43,6 +38,8 @@ from fmpy.fmi2 import (
 )
 from fmpy.model_description import ModelDescription
 from fmpy.validation import validate_fmu
+
+from cosim.master.fmu import Component, MessageLog, status_name
 
 PASS = "PASS"
 FAIL = "FAIL"
@@ -60,14 +57,11 @@ SHORT_RUN_MAX_TIME = 0.1
 MAX_UNCOMPRESSED_BYTES = 2 * 1024**3
 #: Names listed in one detail line before "and N more".
 MAX_LISTED = 5
-#: FMU log messages at or above this status (warning) are quoted when a check fails.
-_LOG_WARNING = 1
-_STATUS_LABELS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
-#: Slaves left behind after fmi2Fatal. They may not be freed, yet their C side keeps
+#: Instances left behind after fmi2Fatal. They may not be freed, yet their C side keeps
 #: a pointer to the logger callbacks: holding the Python objects for the life of the
 #: process stops those pointers from dangling if the FMU ever logs again.
-_ABANDONED: list[FMU2Slave] = []
+_ABANDONED: list[Component] = []
 
 
 @dataclass(frozen=True)
@@ -183,86 +177,58 @@ def _real_outputs(md: ModelDescription) -> list[Any]:
     return outputs or reals
 
 
-class _MessageLog:
-    """FMU logger callback that collects messages instead of printing them into the table."""
-
-    def __init__(self) -> None:
-        self.messages: list[tuple[int, str]] = []
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(self.log)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        try:
-            # The proxy expands printf-style arguments before the message reaches Python.
-            from fmpy.logging import addLoggerProxy
-
-            addLoggerProxy(byref(self.callbacks))
-        except Exception:  # broad on purpose: without the proxy messages just stay unformatted
-            pass
-
-    def log(self, component: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
-        """Record one message (signature of fmi2CallbackLogger, also fmpy's ``logger=``)."""
-        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-        self.messages.append((status, text))
-
-    def worst(self) -> str:
-        """The last warning-or-worse message as ``"; FMU <status>: <last line>"``, or ``""``."""
-        for status, text in reversed(self.messages):
-            if status >= _LOG_WARNING:
-                lines = [ln for ln in text.strip().splitlines() if ln.strip()]
-                # A Python traceback ends with the useful line.
-                label = _STATUS_LABELS[status] if status < len(_STATUS_LABELS) else str(status)
-                return f"; FMU {label}: {lines[-1].strip() if lines else ''}"
-        return ""
-
-
-def _call_failure(error: Exception, log: _MessageLog) -> str:
+def _call_failure(error: Exception, log: MessageLog) -> str:
     """The failed call and, when the FMU logged why, its reason: one detail line."""
-    return str(error).rstrip(".") + log.worst()
+    detail = str(error).rstrip(".")
+    problem = log.last_problem()
+    if problem is not None:
+        lines = [ln for ln in problem.text.strip().splitlines() if ln.strip()]
+        # A Python traceback ends with the useful line.
+        detail += f"; FMU {problem.status.capitalize()}: {lines[-1].strip() if lines else ''}"
+    return detail
 
 
 def _ok(function: str, status: int) -> None:
     """Insist on fmi2OK: fmpy raises for discard and worse but lets warnings through."""
     if status != fmi2OK:
-        label = _STATUS_LABELS[status] if 0 <= status < len(_STATUS_LABELS) else str(status)
-        raise _StatusError(f"{function} returned fmi2{label}")
+        raise _StatusError(f"{function} returned fmi2{status_name(status).capitalize()}")
 
 
 @contextmanager
-def _slave(ctx: _Context, log: _MessageLog, purpose: str):
-    """An instantiated FMU2Slave, freed on exit.
+def _slave(ctx: _Context, log: MessageLog, purpose: str):
+    """An instantiated FMU (its FMU2Slave), freed on exit.
 
     freeInstance is part of what is checked, so an error in it propagates on a
     normal exit; after another error it is attempted quietly -- except after
     fmi2Fatal, where the FMI standard allows no further call at all.
     """
-    md = ctx.md
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(ctx.unzipped(purpose)),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=f"check_{purpose}")
+    # The checker judges every returned status itself: a logged error alone is not a failed call.
+    comp = Component(ctx.path, f"check_{purpose}", unzip_dir=str(ctx.unzipped(purpose)), md=ctx.md,
+                     messages=log, errors_from_log=False)
     try:
-        fmu.instantiate(callbacks=log.callbacks, loggingOn=True)
+        comp.instantiate(logging_on=True)
     except Exception:
-        fmu.freeLibrary()
+        comp.free(unload=True)
         raise
     try:
-        yield fmu
+        yield comp.slave
     except FMICallException as e:
         if e.status == fmi2Fatal:
-            _ABANDONED.append(fmu)
+            _ABANDONED.append(comp)
         else:
-            _free_quietly(fmu)
+            _free_quietly(comp)
         raise
     except BaseException:
-        _free_quietly(fmu)
+        _free_quietly(comp)
         raise
     else:
-        fmu.freeInstance()
+        comp.free(unload=True)
 
 
-def _free_quietly(fmu: FMU2Slave) -> None:
+def _free_quietly(comp: Component) -> None:
     """Free an instance during error handling, where a second error would hide the first."""
     try:
-        fmu.freeInstance()
+        comp.free(unload=True)
     except Exception:  # broad on purpose: the original error is the one to report
         pass
 
@@ -430,7 +396,7 @@ def _check_binary(ctx: _Context) -> Outcome:
 def _check_lifecycle(ctx: _Context) -> Outcome:
     """instantiate, initialize, step, reset, initialize, step, terminate, freeInstance: all fmi2OK."""
     start, h, _ = _experiment(ctx.md)
-    log = _MessageLog()
+    log = MessageLog(format_messages=True)
     try:
         with _slave(ctx, log, "lifecycle") as fmu:
             _initialize(fmu, start)
@@ -494,7 +460,7 @@ def _check_state(ctx: _Context) -> Outcome:
         return SKIP, 'canGetAndSetFMUstate is not "true"'
     start, h, _ = _experiment(ctx.md)
     variables = _real_outputs(ctx.md)
-    log = _MessageLog()
+    log = MessageLog(format_messages=True)
     try:
         with _slave(ctx, log, "state") as fmu:
             _initialize(fmu, start)
@@ -514,11 +480,11 @@ def _check_short_run(ctx: _Context) -> Outcome:
     # The brief's min(stopTime or 1, 0.1), measured from startTime so a late start still runs forward.
     span = stop - start if stop is not None and stop > start else 1.0
     stop_time = start + min(span, SHORT_RUN_MAX_TIME)
-    log = _MessageLog()
+    log = MessageLog(format_messages=True)
     # Our own, already vetted extraction: fmpy leaves its temporary copy behind when a run raises.
     try:
         result = fmpy.simulate_fmu(str(ctx.unzipped("short-run")), validate=True, fmi_type="CoSimulation",
-                                   start_time=start, stop_time=stop_time, logger=log.log,
+                                   start_time=start, stop_time=stop_time, logger=log.record,
                                    debug_logging=True)
     except FMICallException as e:
         return FAIL, _call_failure(e, log)

@@ -1,27 +1,104 @@
 """``python -m cosim run``: the main job, from command-line options to result files.
 
 Builds the default FMUs when needed, assembles the system (SSD or by-name pair),
-applies --set values and a --reference schedule, runs the master, and writes
-trajectory.csv, summary.json and the plots.
+applies --set values and a --reference schedule, runs the master in a child process, and
+writes trajectory.csv, summary.json and the plots. fmpy and the master are imported when
+the command runs, not when the parser is built.
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import math
 import sys
-import zipfile
 from pathlib import Path
 
-from cosim.master.loop import Schedule
-from cosim.master.system import System, SystemError_, connect_by_name, read_system, write_ssd
+from control_design.scenario import PAPER_START, PAPER_STEP, PAPER_T_END
+from cosim.cli.design_args import add_design_arguments, design_from_args
+from cosim.cli.errors import CLIError
+from cosim.master import ORDERINGS
 
-PAPER_START = {"plant": {"theta_arm_0": math.radians(2.0)}}
+
+def add_parser(subparsers) -> None:
+    """Register ``run`` on the subparsers of ``python -m cosim``."""
+    p = subparsers.add_parser(
+        "run", help="the main job: co-simulate plant and controller FMUs, write results and plots",
+        description="Co-simulate the plant and controller FMUs with a fixed-step fmpy master. By default: "
+        "design the default controller, build both FMUs into fmus/, write fmus/SystemStructure.ssd, run the "
+        "paper's scenario (arm at 2 deg, 0-3 s) and write trajectory.csv, summary.json and plots into results/.")
+    g = p.add_argument_group("system")
+    g.add_argument("--system", help="SSP 1.0 SystemStructure.ssd (or .ssp) naming the components and connections")
+    g.add_argument("--plant", help="use this FMU as the plant (same interface as ArmPlant)")
+    g.add_argument("--controller", help="use this FMU as the controller (same interface as TSPDCController)")
+    g.add_argument("--fmus", default="fmus", help="folder of the default FMUs (default fmus/)")
+    g.add_argument("--no-build", action="store_true", help="use the FMUs in --fmus as they are")
+    g.add_argument("--design", help="build the controller from this design file instead of designing")
+    g = p.add_argument_group("run")
+    g.add_argument("--step", type=float, default=PAPER_STEP, help=f"communication step h in s (default {PAPER_STEP:g})")
+    g.add_argument("--t-end", type=float, default=PAPER_T_END, help=f"stop time in s (default {PAPER_T_END:g})")
+    g.add_argument("--ordering", choices=ORDERINGS, default=ORDERINGS[0],
+                   help="gauss-seidel: controller then plant, zero-delay sample and hold (default); "
+                   "jacobi: both from the previous exchange, one step of delay")
+    g.add_argument("--set", action="append", metavar="COMP.VAR=VALUE",
+                   help="parameter or start value, e.g. --set plant.J_arm=0.02 --set controller.theta_ref=1.57 "
+                   "(repeatable; the paper's plant.theta_arm_0 = 2 deg is the default)")
+    g.add_argument("--reference", metavar="CSV", help="set-point schedule: columns time, theta_ref (rad)")
+    g.add_argument("--out", default="results", help="output folder (default results/)")
+    g.add_argument("--quiet", action="store_true", help="print only warnings and errors")
+    add_design_arguments(p)
+    p.set_defaults(func=cmd_run)
 
 
-class RunError(Exception):
-    """A problem with the request, reported as one line (or a list) before any step."""
+def cmd_run(args) -> int:
+    """The main job: co-simulate, write results, print the paper comparison."""
+    from control_design.sampling import step_warning
+    from cosim.analysis.metrics import paper_comparison
+    from cosim.analysis.results import plot_result, run_summary, write_summary
+    from cosim.build.pythonfmus import bundled_design
+    from cosim.master.isolated import run_isolated
+    from cosim.master.system import SystemError_
+
+    say = (lambda *a, **k: None) if args.quiet else print
+    if not (math.isfinite(args.step) and args.step > 0 and math.isfinite(args.t_end) and args.t_end > 0):
+        raise CLIError(f"need --step > 0 and --t-end > 0 (s), got {args.step:g} and {args.t_end:g}")
+    system = assemble(args, say)
+    start = parse_sets(args.set)  # applied after the system's parameter bindings (the paper's scenario by default)
+    schedule = read_schedule(args.reference, system) if args.reference else None
+    design = bundled_design(system.components["controller"]) if "controller" in system.components else None
+    warnings = []
+    if design is not None:
+        w = step_warning(design, args.step, args.ordering)
+        if w:
+            warnings.append(w)
+            print(f"warning: {w}", file=sys.stderr)
+    say(f"co-simulating {', '.join(f'{n} = {p.name}' for n, p in system.components.items())}: "
+        f"{args.t_end:g} s at h = {args.step:g} s, {args.ordering}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        result = run_isolated(system, args.t_end, args.step, args.ordering, out / "trajectory.csv",
+                              start_values=start, schedule=schedule, progress=Progress(not args.quiet))
+    except SystemError_ as e:
+        raise CLIError(str(e)) from None
+    result.warnings += warnings
+    theta_ref = start.get("controller", {}).get("theta_ref", 0.0)
+    summary = run_summary(result, theta_ref=theta_ref)
+    write_summary(summary, out / "summary.json")
+    plots = plot_result(result, out, title=f"{args.ordering}, h = {args.step:g} s", theta_ref=theta_ref)
+    say(f"wrote {out}/trajectory.csv ({len(result.rows)} rows), summary.json"
+        + (f" and {', '.join(p.name for p in plots)}" if plots else ""))
+    if "settling_time_s" in summary:
+        say("\n" + "\n".join(paper_comparison(summary)))
+        say(f"{'wall time [s]':28s}{'':>12s}{summary['wall_time_s']:12.3g}"
+            f"   (loading and stepping the FMUs, {summary['real_time_factor']:.1f} x real time)")
+        say(f"{'  of which the steps [s]':28s}{'':>12s}{summary['loop_time_s']:12.3g}"
+            f"   ({summary['loop_real_time_factor']:.1f} x real time, the rows streamed to disk as they go)")
+    if result.error:
+        print(f"error: the run stopped at t = {result.rows[-1][0] if result.rows else 0:g} s: {result.error}",
+              file=sys.stderr)
+        print(f"partial results kept in {out}/", file=sys.stderr)
+        return 1
+    return 0
 
 
 def parse_sets(items: list[str]) -> dict[str, dict[str, float]]:
@@ -31,7 +108,7 @@ def parse_sets(items: list[str]) -> dict[str, dict[str, float]]:
         target, sep, text = item.partition("=")
         comp, dot, var = target.partition(".")
         if not (sep and dot and comp and var):
-            raise RunError(f"--set needs COMPONENT.VARIABLE=VALUE, got {item!r}")
+            raise CLIError(f"--set needs COMPONENT.VARIABLE=VALUE, got {item!r}")
         low = text.strip().lower()
         if low in ("true", "false"):
             value: float = 1.0 if low == "true" else 0.0
@@ -39,23 +116,25 @@ def parse_sets(items: list[str]) -> dict[str, dict[str, float]]:
             try:
                 value = float(text)
             except ValueError:
-                raise RunError(f"--set {target}: {text!r} is not a number") from None
+                raise CLIError(f"--set {target}: {text!r} is not a number") from None
         out.setdefault(comp, {})[var] = value
     return out
 
 
-def read_schedule(path: str, system: System) -> Schedule:
+def read_schedule(path: str, system):
     """A CSV of set-points: a ``time`` column (s) and one column per input (``theta_ref`` or
-    ``controller.theta_ref``); each row holds from its time until the next."""
+    ``controller.theta_ref``); each row holds from its time until the next (a :class:`Schedule`)."""
     from fmpy import read_model_description
+
+    from cosim.master.loop import Schedule
 
     try:
         with open(path, newline="") as f:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
     except OSError as e:
-        raise RunError(f"cannot read reference file {path}: {e.strerror or e}") from None
+        raise CLIError(f"cannot read reference file {path}: {e.strerror or e}") from None
     if len(rows) < 2 or rows[0][0].strip() != "time":
-        raise RunError(f"reference file {path}: first column must be 'time' with at least one data row")
+        raise CLIError(f"reference file {path}: first column must be 'time' with at least one data row")
     inputs = {name: {v.name for v in read_model_description(str(p)).modelVariables if v.causality == "input"}
               for name, p in system.components.items()}
     targets = []
@@ -65,7 +144,7 @@ def read_schedule(path: str, system: System) -> Schedule:
             continue
         owners = [n for n, names in inputs.items() if col in names]
         if len(owners) != 1:
-            raise RunError(f"reference file {path}: column {col!r} is an input of {len(owners)} components; "
+            raise CLIError(f"reference file {path}: column {col!r} is an input of {len(owners)} components; "
                            f"write it as COMPONENT.{col}")
         targets.append(f"{owners[0]}.{col}")
     times, values = [], []
@@ -73,13 +152,13 @@ def read_schedule(path: str, system: System) -> Schedule:
         try:
             nums = [float(v) for v in r]
         except ValueError:
-            raise RunError(f"reference file {path}, line {k}: not a number in {r}") from None
+            raise CLIError(f"reference file {path}, line {k}: not a number in {r}") from None
         if len(nums) != len(targets) + 1 or not all(math.isfinite(v) for v in nums):
-            raise RunError(f"reference file {path}, line {k}: need {len(targets) + 1} finite numbers")
+            raise CLIError(f"reference file {path}, line {k}: need {len(targets) + 1} finite numbers")
         if not times and nums[0] > 0.0:
-            raise RunError(f"reference file {path}, line {k}: the first row must be at time 0")
+            raise CLIError(f"reference file {path}, line {k}: the first row must be at time 0")
         if times and nums[0] <= times[-1]:
-            raise RunError(f"reference file {path}, line {k}: times must increase")
+            raise CLIError(f"reference file {path}, line {k}: times must increase")
         times.append(nums[0])
         values.append(tuple(nums[1:]))
     return Schedule(tuple(times), tuple(targets), tuple(values))
@@ -95,23 +174,16 @@ def has_variable(path: Path | None, name: str) -> bool:
         return False
 
 
-def controller_design(path: Path) -> dict | None:
-    """The design bundled in one of our controller FMUs, or None for another FMU."""
-    try:
-        with zipfile.ZipFile(path) as z:
-            return json.loads(z.read("resources/tspdc_design.json"))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
-        return None
+def assemble(args, say=print):
+    """The :class:`System` to run: --system, or the default pair (built if needed), with replacements."""
+    from cosim.master.system import System, SystemError_, connect_by_name, read_system, write_ssd
 
-
-def assemble(args, say=print) -> System:
-    """The system to run: --system, or the default pair (built if needed), with replacements."""
     fmus = Path(args.fmus)
     if args.system:
         try:
             system = read_system(args.system)
         except SystemError_ as e:
-            raise RunError(str(e)) from None
+            raise CLIError(str(e)) from None
     else:
         plant = Path(args.plant) if args.plant else fmus / "ArmPlant.fmu"
         controller = Path(args.controller) if args.controller else fmus / "TSPDCController.fmu"
@@ -119,8 +191,8 @@ def assemble(args, say=print) -> System:
             _build_defaults(args, fmus, need_plant=not args.plant, need_controller=not args.controller, say=say)
         components = {"controller": controller, "plant": plant}
         # the paper's scenario, as a parameter binding so that the SSD written below reproduces it
-        scenario = PAPER_START if has_variable(plant, "theta_arm_0") else {}
-        system = System(components, connect_by_name(components), {c: dict(v) for c, v in scenario.items()})
+        start = PAPER_START if has_variable(plant, "theta_arm_0") else {}
+        system = System(components, connect_by_name(components), {c: dict(v) for c, v in start.items()})
         if not args.plant and not args.controller:
             ssd = write_ssd(system, fmus / "SystemStructure.ssd")
             say(f"wrote {ssd}")
@@ -129,24 +201,18 @@ def assemble(args, say=print) -> System:
     for role, path in (("plant", args.plant), ("controller", args.controller)):
         if path:
             if role not in replaced:
-                raise RunError(f"--{role}: the system has no component named {role!r} "
+                raise CLIError(f"--{role}: the system has no component named {role!r} "
                                f"(it has {', '.join(replaced)})")
             replaced[role] = Path(path)
     return System(replaced, system.connections, system.parameters, system.name)
 
 
 def _build_defaults(args, fmus: Path, need_plant: bool, need_controller: bool, say) -> None:
-    from control_design.synthesis import design_to_dict, load_design
+    from control_design.design import design_to_dict
     from cosim.build.pythonfmus import build_controller, build_plant
-    from cosim.cli.main import make_design
 
     if need_controller:
-        if args.design:
-            design = load_design(args.design)
-        else:
-            design, wall = make_design(args, progress=say)
-            say(f"designed {design.ts.structure} ({design.options.describe()}): verified, "
-                f"{design.verification.n_lmis} LMIs, solver {design.solver}, {wall:.2f} s")
+        design = design_from_args(args, say)
         say(f"wrote {build_controller(design_to_dict(design), fmus)}")
     if need_plant:
         say(f"wrote {build_plant(fmus)}")

@@ -1,7 +1,9 @@
-"""A thin, name-based handle on one FMI 2.0 co-simulation FMU (fmpy's FMU2Slave).
+"""The one host-side handle on an FMI 2.0 co-simulation FMU (fmpy's FMU2Slave), and its logger.
 
-It captures the FMU's log messages so that a failing call can be reported with
-what the FMU said, and looks variables up by name once, not per step.
+Used by the master, the compliance battery and ``compare``. :class:`MessageLog` captures the
+FMU's log messages so that a failing call can be reported with what the FMU said;
+:class:`Component` looks variables up by name once, not per step, and offers raw channels for
+a master's inner loop. :data:`STATUS` is the one table of fmi2Status names.
 """
 
 from __future__ import annotations
@@ -28,8 +30,14 @@ from fmpy.fmi2 import (
 from fmpy.fmi2 import calloc as _calloc
 from fmpy.fmi2 import free as _free
 
-STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+#: fmi2Status names by value: fmi2OK … fmi2Pending.
+STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
 _WARNING = 1  # fmi2Warning: a status above it is a failed call (as fmpy raises FMICallException)
+
+
+def status_name(status: int) -> str:
+    """The name of an fmi2Status value, e.g. ``"DISCARD"`` for 2; the number itself when unknown."""
+    return STATUS[status] if 0 <= status < len(STATUS) else str(status)
 
 
 def _needed(name: str) -> bool:
@@ -43,9 +51,61 @@ class FMUError(Exception):
 
 @dataclass(frozen=True)
 class LogMessage:
+    """One message an FMU logged: its status (a name of :data:`STATUS`), category and text."""
+
     status: str
     category: str
     text: str
+
+    @property
+    def level(self) -> int:
+        """The fmi2Status value of :attr:`status` (an unknown name counts as fatal)."""
+        return STATUS.index(self.status) if self.status in STATUS else STATUS.index("FATAL")
+
+
+class MessageLog:
+    """The FMU logger callback: collects every message an FMU logs, in order, in :attr:`messages`.
+
+    Parameters
+    ----------
+    format_messages : bool
+        Route the messages through fmpy's native logger proxy, which expands printf-style
+        arguments (``%s``, ``%g``) before they reach Python. The proxy keeps one Python logger
+        per process, so only a process with one FMU instance at a time may use it (the
+        checker's child); the master leaves the messages as the FMU wrote them.
+    """
+
+    def __init__(self, format_messages: bool = False):
+        self.messages: list[LogMessage] = []
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self.record)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        if format_messages:
+            try:
+                from fmpy.logging import addLoggerProxy
+
+                addLoggerProxy(ctypes.byref(self.callbacks))
+            except Exception:  # noqa: BLE001 - without the proxy the messages just stay unformatted
+                pass
+
+    def record(self, component, instance, status: int, category, message) -> None:
+        """Record one message (the signature of fmi2CallbackLogger, also fmpy's ``logger=``)."""
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message or "")
+        cat = category.decode("utf-8", "replace") if isinstance(category, bytes) else str(category or "")
+        self.messages.append(LogMessage(status_name(status), cat, text))
+
+    def errors_since(self, n: int) -> bool:
+        """Whether a message after the first ``n`` has status ERROR or FATAL."""
+        return any(m.status in ("ERROR", "FATAL") for m in self.messages[n:])
+
+    def said(self, n: int) -> str:
+        """The non-OK messages after the first ``n``, joined by "; " ("no message logged" if none)."""
+        return "; ".join(m.text for m in self.messages[n:] if m.status != "OK") or "no message logged"
+
+    def last_problem(self) -> LogMessage | None:
+        """The last message with status WARNING or worse, or None."""
+        return next((m for m in reversed(self.messages) if m.level >= _WARNING), None)
 
 
 class Component:
@@ -57,37 +117,34 @@ class Component:
         The .fmu file (extracted to a temporary folder, removed by :meth:`free`).
     instance_name : str
         Name of the instance (shown in its log messages).
+    unzip_dir : str, optional
+        An extraction of ``path`` to use (and leave in place); by default it is extracted anew.
+    md : fmpy ModelDescription, optional
+        The FMU's model description, if already read (by default read, and validated, here).
+    messages : MessageLog, optional
+        The logger of the instance (by default a new one, messages unformatted).
+    errors_from_log : bool
+        Treat an ERROR or FATAL message logged during a call as a failed call (the default: some
+        FMUs, pythonfmu ones among them, can report an error only by logging it). The checker,
+        which judges the returned statuses itself, turns this off.
     """
 
-    def __init__(self, path: str | Path, instance_name: str, unzip_dir: str | None = None):
+    def __init__(self, path: str | Path, instance_name: str, unzip_dir: str | None = None, md=None,
+                 messages: MessageLog | None = None, errors_from_log: bool = True):
         self.path = Path(path)
         self.name = instance_name
-        self.md = read_model_description(str(self.path))
+        self.md = md if md is not None else read_model_description(str(self.path))
         if self.md.coSimulation is None:
             raise FMUError(f"{self.path.name} is not a co-simulation FMU")
         self._own_dir = unzip_dir is None
         self.unzip_dir = unzip_dir or extract(str(self.path), tempfile.mkdtemp(prefix="cosim_"), include=_needed)
         self.variables = {v.name: v for v in self.md.modelVariables}
-        self.log: list[LogMessage] = []
-        self._callbacks = self._make_callbacks()
+        self.messages = messages if messages is not None else MessageLog()
+        self.log: list[LogMessage] = self.messages.messages
+        self._errors_from_log = errors_from_log
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
         self._instantiated = False
-
-    def _make_callbacks(self) -> fmi2CallbackFunctions:
-        def logger(component, instance, status, category, message):
-            self.log.append(LogMessage(STATUS[status] if 0 <= status < len(STATUS) else str(status),
-                                       (category or b"").decode(errors="replace"),
-                                       (message or b"").decode(errors="replace")))
-
-        # No fmpy.logging.addLoggerProxy: it keeps one Python logger per process, which would
-        # send every instance's messages to the last one created. Messages arrive unformatted
-        # (printf arguments are not expanded), which is fine for the FMUs we know.
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
-        return cb
 
     # -- calls, each raising FMUError with the FMU's own words on a non-OK status ----------------
     def call(self, what: str, fn, *args, **kwargs):
@@ -96,21 +153,19 @@ class Component:
         try:
             result = fn(*args, **kwargs)
         except FMICallException as e:
-            raise FMUError(f"{self.name}: {what} failed ({e}): {self._said(n)}") from None
-        if len(self.log) != n and any(m.status in ("ERROR", "FATAL") for m in self.log[n:]):
+            raise FMUError(f"{self.name}: {what} failed ({e}): {self.messages.said(n)}") from None
+        if self._errors_from_log and len(self.log) != n and self.messages.errors_since(n):
             # Some FMUs (pythonfmu ones among them) can only report an error by logging it.
-            raise FMUError(f"{self.name}: {what} logged an error: {self._said(n)}")
+            raise FMUError(f"{self.name}: {what} logged an error: {self.messages.said(n)}")
         return result
-
-    def _said(self, n: int) -> str:
-        return "; ".join(m.text for m in self.log[n:] if m.status != "OK") or "no message logged"
 
     def _failed(self, what: str, function: str, status: int, n: int) -> None:
         """Raise FMUError as :meth:`call` does, for a raw call that returned ``status``."""
         if status > _WARNING:
-            raise FMUError(f"{self.name}: {what} failed ({FMICallException(function, status)}): {self._said(n)}")
-        if any(m.status in ("ERROR", "FATAL") for m in self.log[n:]):
-            raise FMUError(f"{self.name}: {what} logged an error: {self._said(n)}")
+            raise FMUError(f"{self.name}: {what} failed ({FMICallException(function, status)}): "
+                           f"{self.messages.said(n)}")
+        if self._errors_from_log and self.messages.errors_since(n):
+            raise FMUError(f"{self.name}: {what} logged an error: {self.messages.said(n)}")
 
     # -- raw channels for a master's inner loop ----------------------------------------------------
     # fmpy's getReal/setReal build two ctypes arrays and a list per call and convert every
@@ -177,7 +232,7 @@ class Component:
         return step
 
     def instantiate(self, logging_on: bool = True) -> None:
-        self.call("instantiate", self.slave.instantiate, callbacks=self._callbacks, loggingOn=logging_on)
+        self.call("instantiate", self.slave.instantiate, callbacks=self.messages.callbacks, loggingOn=logging_on)
         self._instantiated = True
 
     def setup(self, start_time: float = 0.0, stop_time: float | None = None) -> None:
@@ -236,12 +291,15 @@ class Component:
     def terminate(self) -> None:
         self.call("terminate", self.slave.terminate)
 
-    def free(self) -> None:
-        """Free the instance and the library, and remove the extracted files."""
+    def free(self, unload: bool = False) -> None:
+        """Free the instance and remove the extracted files (when this handle extracted them);
+        ``unload`` also unloads the library."""
         try:
             if self._instantiated:
                 self.slave.fmi2FreeInstance(self.slave.component)
                 release_pythonfmu_state(self.slave.dll)
+            if unload:
+                self.slave.freeLibrary()
         finally:
             self._instantiated = False
             if self._own_dir:

@@ -22,9 +22,15 @@ from cosim.master.system import System, SystemError_, check_system
 
 def run_isolated(system: System, t_end: float, step: float, ordering: str, csv_path: Path,
                  start_values: dict | None = None, schedule: Schedule | None = None,
-                 progress=None) -> Result:
+                 progress=None, watch=None) -> Result:
     """Like :func:`cosim.master.loop.run`, in a child process; the trajectory lands in ``csv_path``
-    (the rows computed, whatever became of the child)."""
+    (the rows computed, whatever became of the child).
+
+    ``progress`` and ``watch`` run in the child, so they must be picklable: ``progress(fraction)``
+    as in :func:`~cosim.master.loop.run`, and ``watch``, an object with ``header(columns)`` and
+    ``row(values)`` that sees every row as it is computed; either may raise
+    :class:`~cosim.master.fmu.FMUError` to stop the run with its message (the rows so far are kept).
+    """
     problems = check_system(system)  # refuse here, with the full list, before any process starts
     if problems:
         raise SystemError_("cannot run this system:\n  " + "\n  ".join(problems))
@@ -33,7 +39,7 @@ def run_isolated(system: System, t_end: float, step: float, ordering: str, csv_p
         path.unlink(missing_ok=True)
     ctx = multiprocessing.get_context("spawn")
     child = ctx.Process(target=_child, args=(system, t_end, step, ordering, start_values, schedule, progress,
-                                             str(rows_path), str(status_path)))
+                                             watch, str(rows_path), str(status_path)))
     child.start()
     child.join()
     result = Result(*read_rows(rows_path), ordering, step)
@@ -55,18 +61,35 @@ def run_isolated(system: System, t_end: float, step: float, ordering: str, csv_p
     return result
 
 
-def _child(system, t_end, step, ordering, start_values, schedule, progress, rows_path, status_path) -> None:
+class _Tee:
+    """A row sink that writes the rows and shows them to a watcher; the rows are written first, so a
+    watcher that stops the run leaves the row it stopped at on disk."""
+
+    def __init__(self, sink: RowSink, watch):
+        self.sink, self.watch = sink, watch
+
+    def header(self, columns) -> None:
+        self.sink.header(columns)
+        self.watch.header(columns)
+
+    def row(self, values) -> None:
+        self.sink.row(values)
+        self.watch.row(values)
+
+
+def _child(system, t_end, step, ordering, start_values, schedule, progress, watch, rows_path, status_path) -> None:
     import gc
 
     gc.disable()  # a corrupted interpreter crashes in the cycle collector first; this child is short-lived
-    sink = RowSink(Path(rows_path))
+    rows = RowSink(Path(rows_path))
+    sink = rows if watch is None else _Tee(rows, watch)
     try:
         result = run(system, t_end, step, ordering, start_values=start_values, schedule=schedule,
                      progress=progress, sink=sink)
         status = {"error": result.error, "wall_time_s": result.wall_time_s, "loop_time_s": result.loop_time_s}
     except SystemError_ as e:
         status = {"refused": str(e)}
-    sink.close()
+    rows.close()
     Path(status_path).write_text(json.dumps(status))
     os._exit(0)  # no interpreter teardown: an FMU may have left it corrupted
 

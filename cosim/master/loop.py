@@ -18,10 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cosim.master import ORDERINGS
 from cosim.master.fmu import Component, FMUError
 from cosim.master.system import System, SystemError_, check_system
-
-ORDERINGS = ("gauss-seidel", "jacobi")
 
 
 @dataclass(frozen=True)

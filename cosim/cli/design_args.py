@@ -1,0 +1,115 @@
+"""The design options of the command line and "load a design or make one", written once.
+
+Shared by ``design``, ``build``, ``run``, ``simulate`` and ``compare``. cvxpy is imported
+only when a design is actually solved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from control_design import scenario
+from controller_fmu.pdc import STRUCTURES
+from cosim.cli.errors import CLIError
+
+
+def load_params(path: str | None):
+    """Plant parameters from a JSON file of name: value (SI units) over the defaults."""
+    from plant_fmu.model import ArmParams
+
+    if path is None:
+        return ArmParams()
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise CLIError(f"parameter file not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CLIError(f"parameter file {path} is not valid JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise CLIError(f"parameter file {path} must hold a JSON object of name: value")
+    try:
+        return ArmParams.from_dict(data)
+    except (TypeError, ValueError) as e:
+        raise CLIError(f"parameter file {path}: {e}") from None
+
+
+def parse_x0(text: str | None) -> tuple[float, ...]:
+    """``--x0`` as 6 numbers (rad, rad/s); the paper's x(0) when not given."""
+    if text is None:
+        return scenario.PAPER_X0
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CLIError(f"--x0 must be 6 comma-separated numbers (rad, rad/s), got {text!r}") from None
+    if len(values) != 6:
+        raise CLIError(f"--x0 must have 6 entries, got {len(values)}")
+    return values
+
+
+def make_design(args, progress=print):
+    """Solve and verify the design the parsed design options ask for; ``(design, seconds)``."""
+    from control_design.conditions import DesignOptions
+    from control_design.synthesis import max_alpha, synthesize
+    from control_design.tsmodel import Region, build_ts_model
+
+    params = load_params(args.params)
+    try:
+        region = Region(args.delta_max, args.omega_max)
+        options = DesignOptions(alpha=args.alpha, mu=None if args.mu == 0 else args.mu, x0=parse_x0(args.x0),
+                                relaxed=args.relaxed, pole_radius=args.pole_radius,
+                                contain_region=args.contain_region)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    t = time.perf_counter()
+    ts = build_ts_model(params, args.structure, region)
+    if args.max_alpha:
+        def step(alpha, status, margin):
+            progress(f"  alpha = {alpha:8.4f} 1/s: {'feasible' if margin and margin > 0 else 'infeasible'}")
+        progress(f"bisecting on alpha for {args.structure} ({options.describe()}) ...")
+        design = max_alpha(ts, options, solver=args.solver, progress=step)
+    else:
+        design = synthesize(ts, options, solver=args.solver)
+    return design, time.perf_counter() - t
+
+
+def design_from_args(args, say=print):
+    """The design of ``--design FILE`` (read and re-verified), or one made from the design options."""
+    from control_design.design import load_design
+
+    if getattr(args, "design", None):
+        return load_design(args.design)
+    say(f"designing the controller ({args.structure}) ...")
+    design, wall = make_design(args, progress=say)
+    say(f"designed {design.ts.structure} ({design.options.describe()}): verified, "
+        f"{design.verification.n_lmis} LMIs, solver {design.solver}, {wall:.2f} s")
+    return design
+
+
+def add_design_arguments(p: argparse.ArgumentParser) -> None:
+    """The design options, as an argument group of ``p``."""
+    g = p.add_argument_group("design options")
+    g.add_argument("--structure", choices=tuple(STRUCTURES), default=scenario.DEFAULT_STRUCTURE,
+                   help="T-S structure: the paper's 16 rules (z1..z4) or 4 rules on K_gb, K_f "
+                   f"(default {scenario.DEFAULT_STRUCTURE})")
+    g.add_argument("--alpha", type=float, default=scenario.DEFAULT_ALPHA,
+                   help=f"decay rate alpha in 1/s (default {scenario.DEFAULT_ALPHA:g})")
+    g.add_argument("--max-alpha", action="store_true", help="find the largest feasible alpha by bisection")
+    g.add_argument("--mu", type=float, default=scenario.DEFAULT_MU,
+                   help="bound on |tau_in| in N.m for trajectories from x0; 0 = none "
+                   f"(default {scenario.DEFAULT_MU:g})")
+    g.add_argument("--x0", help="initial state 'th_m,th_g,th_a,w_m,w_g,w_a' in rad, rad/s "
+                   "(default: the paper's, arm at 2 deg)")
+    g.add_argument("--relaxed", action="store_true", help="relaxed conditions of Tuan et al. (2001)")
+    g.add_argument("--pole-radius", type=float, help="closed-loop poles inside |s| < R (1/s)")
+    g.add_argument("--no-contain-region", dest="contain_region", action="store_false",
+                   help="do not require the invariant ellipsoid to stay in the operating region")
+    g.add_argument("--delta-max", type=float, default=scenario.DEFAULT_DELTA_MAX,
+                   help="region bound on the gearbox deflection |theta_m - theta_g| in rad (default 2*pi)")
+    g.add_argument("--omega-max", type=float, default=scenario.DEFAULT_OMEGA_MAX,
+                   help=f"region bound on the motor speed |omega_m| in rad/s (default {scenario.DEFAULT_OMEGA_MAX:g})")
+    g.add_argument("--params", help="JSON file of plant parameters (name: value, SI units) overriding defaults")
+    g.add_argument("--solver", default=scenario.DEFAULT_SOLVER,
+                   help=f"cvxpy SDP solver (default {scenario.DEFAULT_SOLVER}; SCS for comparison)")
