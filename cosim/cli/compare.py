@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from cosim.cli.design_args import design_from_args
+from cosim.cli.design_args import add_design_arguments, design_from_args
 from cosim.cli.errors import CLIError
 
 #: Largest input weight r tried when matching the T-S peak torque (10**R_MAX_LOG10).
@@ -239,8 +239,6 @@ def cmd_compare(args) -> int:
 
 def add_parser(subparsers) -> None:
     """Register ``compare`` on the subparsers of ``python -m cosim``."""
-    from cosim.cli.main import add_design_arguments
-
     p = subparsers.add_parser(
         "compare", help="T-S PDC vs an LQR baseline on the paper's scenario and set-point steps",
         description="Co-simulate TSPDCController.fmu and LinearController.fmu (LQR at the nominal point "

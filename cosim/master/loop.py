@@ -202,7 +202,7 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
 
 
 def _check_values(system: System, values: dict, schedule: Schedule | None) -> list[str]:
-    from cosim.master.system import _describe
+    from cosim.master.system import describe_fmu
 
     problems = []
     targets = [tuple(t.split(".", 1)) for t in schedule.targets] if schedule else []
@@ -210,7 +210,7 @@ def _check_values(system: System, values: dict, schedule: Schedule | None) -> li
         if comp not in system.components:
             problems.append(f"{comp}.{var}: no component named {comp!r} (have {', '.join(system.components)})")
             continue
-        md, _ = _describe(system.components[comp])
+        md, _ = describe_fmu(system.components[comp])
         if md is not None and var not in {v.name for v in md.modelVariables}:
             problems.append(f"{comp}.{var}: {system.components[comp].name} has no variable {var!r}")
     return problems

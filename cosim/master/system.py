@@ -47,7 +47,8 @@ class System:
     name: str = "ArmLoop"
 
 
-def _describe(path: Path):
+def describe_fmu(path: Path):
+    """``(model description, None)`` of the FMU at ``path``, or ``(None, why it cannot be read)``."""
     try:
         return read_model_description(str(path), validate=False), None
     except FileNotFoundError:
@@ -69,7 +70,7 @@ def _fmu_problems(name: str, path: Path, md) -> list[str]:
 
 def connect_by_name(components: dict[str, Path]) -> tuple[Connection, ...]:
     """Every output of one component feeding the same-named input of another (modeling.md §4)."""
-    mds = {name: _describe(path)[0] for name, path in components.items()}
+    mds = {name: describe_fmu(path)[0] for name, path in components.items()}
     outputs = {n: {v.name for v in md.modelVariables if v.causality == "output"} for n, md in mds.items() if md}
     inputs = {n: [v.name for v in md.modelVariables if v.causality == "input"] for n, md in mds.items() if md}
     conns = []
@@ -86,7 +87,7 @@ def check_system(system: System) -> list[str]:
     problems: list[str] = []
     variables = {}
     for name, path in system.components.items():
-        md, problem = _describe(path)
+        md, problem = describe_fmu(path)
         if problem:
             problems.append(f"{name}: {problem}")
             continue
@@ -141,7 +142,7 @@ def write_ssd(system: System, path: str | Path) -> Path:
         connected.setdefault(c.start_element, {})[c.start_connector] = "output"
         connected.setdefault(c.end_element, {})[c.end_connector] = "input"
     for name, fmu in system.components.items():
-        md, _ = _describe(fmu)
+        md, _ = describe_fmu(fmu)
         units = {v.name: v.unit for v in md.modelVariables} if md else {}
         try:
             source = Path(fmu).resolve().relative_to(path.parent.resolve()).as_posix()
