@@ -2,7 +2,7 @@
 
 The linear controller is the baseline the T–S PDC design is compared with
 (``python -m cosim compare``). Its gain is an LQR on the plant linearized at the
-nominal operating point Δ = 0, ω = 0 (modeling.md §1: K_gb = k_gb1, K_f = F_s/v_eps + F_v),
+nominal operating point Δ = 0, ω = 0 (docs/model.md §1: K_gb = k_gb1, K_f = F_s/v_eps + F_v),
 
     A0 = A(K_gb(0), K_f(0)),   B = e₄/J_m,   u = K (x − x_ref),   K = −R⁻¹ Bᵀ P,
 

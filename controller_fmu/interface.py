@@ -1,4 +1,4 @@
-"""Names and units of the controller FMU's variables (modeling.md §4).
+"""Names and units of the controller FMU's variables (docs/model.md §4).
 
 Standard library only (bundled in the controller FMU).
 """

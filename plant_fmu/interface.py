@@ -1,4 +1,4 @@
-"""Names, units and descriptions of the FMU interfaces (modeling.md §4), and the
+"""Names, units and descriptions of the FMU interfaces (docs/model.md §4), and the
 SI definitions of every unit they use. Standard library only (bundled in the FMUs).
 """
 

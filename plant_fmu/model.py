@@ -1,4 +1,4 @@
-"""Physics of the flexible-joint arm (paper Sec. 3, as read by modeling.md §1).
+"""Physics of the flexible-joint arm (paper Sec. 3, as read by docs/model.md §1).
 
 State ``x = [θm, θg, θa, ωm, ωg, ωa]`` (rad, rad/s), input ``u = τ_in`` (N·m).
 Standard library only: this module runs inside the FMUs.
@@ -43,7 +43,7 @@ _POSITIVE = ("J_motor", "J_gear", "J_arm", "v_s", "v_eps")
 
 @dataclass(frozen=True)
 class ArmParams:
-    """Physical parameters of the arm (Table 1 plus the modeling.md defaults).
+    """Physical parameters of the arm (Table 1 plus the docs/model.md defaults).
 
     Inertias in kg·m², stiffnesses in N·m/rad (``k_gb3`` in N·m/rad³), damping
     and viscous friction in N·m·s/rad, friction levels in N·m, velocities in rad/s.

@@ -1,4 +1,4 @@
-"""Plant physics (plant_fmu.model) against modeling.md §1, re-derived independently here."""
+"""Plant physics (plant_fmu.model) against docs/model.md §1, re-derived independently here."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from plant_fmu.model import ArmParams
 
 P0 = ArmParams()
 
-# Table 1 of the paper and the modeling.md defaults (typed in the contract).
+# Table 1 of the paper and the docs/model.md defaults (typed in the contract).
 CONTRACT_DEFAULTS = {
     "J_motor": 6.3e-3,
     "J_gear": 40e-3,
@@ -74,7 +74,7 @@ params_strategy = st.builds(
 )
 
 
-# --- independent formulas (modeling.md §1) -----------------------------------------------
+# --- independent formulas (docs/model.md §1) -----------------------------------------------
 
 def tau_f_ref(p: ArmParams, w):
     w = np.asarray(w, dtype=float)
@@ -83,7 +83,7 @@ def tau_f_ref(p: ArmParams, w):
 
 
 def eom_ref(p: ArmParams, x, u):
-    """The three equations of motion of modeling.md §1, written out term by term.
+    """The three equations of motion of docs/model.md §1, written out term by term.
 
     Returns (xdot, scale) where scale[i] is the sum of the absolute values of the
     terms of equation i, the natural size against which rounding is measured.

@@ -1,4 +1,4 @@
-"""T–S model (control_design.tsmodel) against the plant and modeling.md §2."""
+"""T–S model (control_design.tsmodel) against the plant and docs/model.md §2."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def K_f_ref(p, w):
 
 
 def A_ref(p, K_gb, K_f):
-    """A(x) of paper Eq. 13 written out from modeling.md §1."""
+    """A(x) of paper Eq. 13 written out from docs/model.md §1."""
     Jm, Jg, Ja = p.J_motor, p.J_gear, p.J_arm
     A = np.zeros((6, 6))
     A[0, 3] = A[1, 4] = A[2, 5] = 1.0

@@ -69,7 +69,7 @@ def _fmu_problems(name: str, path: Path, md) -> list[str]:
 
 
 def connect_by_name(components: dict[str, Path]) -> tuple[Connection, ...]:
-    """Every output of one component feeding the same-named input of another (modeling.md §4)."""
+    """Every output of one component feeding the same-named input of another (docs/model.md §4)."""
     mds = {name: describe_fmu(path)[0] for name, path in components.items()}
     outputs = {n: {v.name for v in md.modelVariables if v.causality == "output"} for n, md in mds.items() if md}
     inputs = {n: [v.name for v in md.modelVariables if v.causality == "input"] for n, md in mds.items() if md}
