@@ -1,4 +1,4 @@
-"""ArmPlantC.fmu (plant_c/, cosim/build_c.py): the native C plant held to the Python plant FMU.
+"""ArmPlantC.fmu (native/armplant/model.c, cosim/build/native.py): the native C plant held to the Python plant FMU.
 
 The Python plant FMU is the ``plant_path`` fixture (tests/conftest.py); the C one is built once
 for this module. Run with ``-s`` to see the measured differences and timings.
@@ -23,7 +23,7 @@ from zoh import fmu_zoh, rough_torque, scipy_zoh
 
 from control_design.lmi import PAPER_X0
 from cosim.analysis.reference import simulate_sampled
-from cosim.build.native import SOURCE_DIR, build_c_plant
+from cosim.build.native import NATIVE_DIR, build_c_plant
 from cosim.build.pythonfmus import BuildError
 from cosim.master.fmu import Component, FMUError
 from plant_fmu import model
@@ -223,12 +223,12 @@ def test_model_description_has_the_variables_of_arm_plant(c_plant_path, plant_pa
 def test_archive_layout_and_sources(c_plant_path):
     with zipfile.ZipFile(c_plant_path) as z:
         names = set(z.namelist())
-        assert {"modelDescription.xml", "binaries/linux64/ArmPlantC.so", "sources/armplant.c",
-                "sources/armplant_vars.h"} <= names
-        assert z.read("sources/armplant.c") == (SOURCE_DIR / "armplant.c").read_bytes()
-        header = z.read("sources/armplant_vars.h").decode()
+        assert {"modelDescription.xml", "binaries/linux64/ArmPlantC.so", "sources/armplant/model.c",
+                "sources/model_vars.h"} <= names
+        assert z.read("sources/armplant/model.c") == (NATIVE_DIR / "armplant" / "model.c").read_bytes()
+        header = z.read("sources/model_vars.h").decode()
     guid = read_model_description(str(c_plant_path)).guid
-    assert f'#define ARMPLANT_GUID "{guid}"' in header
+    assert f'#define MODEL_GUID "{guid}"' in header
     assert "#define START_J_motor 0.0063" in header and "#define VR_fixed_substeps 31u" in header
 
 
@@ -467,10 +467,10 @@ def test_missing_compiler_is_a_one_line_build_error(tmp_path, monkeypatch, plant
 
 def test_compile_error_reports_the_first_compiler_error(tmp_path, plant_path):
     src = tmp_path / "src"
-    shutil.copytree(SOURCE_DIR, src)
-    code = (src / "armplant.c").read_text()
-    (src / "armplant.c").write_text(code.replace("dx[5] = t_arm / p->J_arm;", "dx[5] = t_arm / p->J_arm"))
-    with pytest.raises(BuildError, match=r"compiling the C plant failed: armplant\.c:\d+:\d+: error: ") as err:
+    shutil.copytree(NATIVE_DIR, src)
+    code = (src / "armplant" / "model.c").read_text()
+    (src / "armplant" / "model.c").write_text(code.replace("dx[5] = t_arm / p->J_arm;", "dx[5] = t_arm / p->J_arm"))
+    with pytest.raises(BuildError, match=r"compiling the C plant failed: armplant/model\.c:\d+:\d+: error: ") as err:
         build_c_plant(tmp_path / "out", python_fmu=plant_path, source_dir=src)
     assert "\n" not in str(err.value)
     assert not (tmp_path / "out" / "ArmPlantC.fmu").exists()

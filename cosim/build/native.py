@@ -1,13 +1,20 @@
-"""Build ArmPlantC.fmu: the plant as a native C FMI 2.0 co-simulation FMU (``plant_c/``).
+"""Build native C FMI 2.0 co-simulation FMUs (``native/``), ArmPlantC.fmu among them.
 
-A second implementation of ArmPlant, meant as a drop-in replacement in any master.
-Its interface is not written twice: the variable table of the C code
-(``armplant_vars.h``: value references, names, types, causalities, start values,
-units) and its modelDescription.xml are generated from the modelDescription.xml of
-ArmPlant.fmu, so that the two FMUs have the same variables by construction.
+All C code lives in ``native/``: the FMI 2.0 plumbing once, for every model, in
+``native/fmi2/`` (``fmi2_model.h``: the hooks a model implements; ``fmi2_layer.c``: every
+``fmi2XXX`` function), and one folder per model holding only its model file ``model.c``
+(``native/armplant/model.c``: the arm plant). ``native/CMakeLists.txt`` builds any of them.
 
-The C code is compiled with CMake and the system C compiler in a temporary build
-folder, against the FMI 2.0 headers that fmpy ships (``fmpy/c-code``).
+A C model is described by a :class:`CModel`: its model identifier, its folder, and a twin FMU
+whose modelDescription.xml defines the variables. Its interface is not written twice: the
+variable table of the C code (``model_vars.h``: value references, names, types, causalities,
+variabilities, start values, units) and its modelDescription.xml are generated from the
+twin's, so that the two FMUs have the same variables by construction. ArmPlantC's twin is the
+Python plant ArmPlant.fmu.
+
+The C code is compiled with CMake and the system C compiler in a temporary folder, from
+exactly the files the FMU then carries in ``sources/``, against the FMI 2.0 headers that fmpy
+ships (``fmpy/c-code``).
 """
 
 from __future__ import annotations
@@ -20,23 +27,64 @@ import subprocess
 import tempfile
 import uuid
 import zipfile
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from cosim.build.pythonfmus import BuildError, build_plant
 
+#: All C code: CMakeLists.txt, the shared layer fmi2/, one folder per model.
+NATIVE_DIR = Path(__file__).resolve().parents[2] / "native"
+#: The shared FMI 2.0 layer, relative to NATIVE_DIR (and to an FMU's ``sources/``).
+LAYER_FILES = ("fmi2/fmi2_model.h", "fmi2/fmi2_layer.c")
+LAYER_SOURCE = "fmi2/fmi2_layer.c"
+#: The one file of a model, in its folder.
+MODEL_FILE = "model.c"
+#: The generated variable table, included by fmi2_model.h.
+HEADER_NAME = "model_vars.h"
 MODEL_IDENTIFIER = "ArmPlantC"
-#: The C sources (armplant.c, CMakeLists.txt), in the repository next to the packages.
-SOURCE_DIR = Path(__file__).resolve().parents[2] / "plant_c"
-HEADER_NAME = "armplant_vars.h"
+#: The arm plant's folder (model.c) in NATIVE_DIR.
+PLANT_FOLDER = "armplant"
 #: Seconds allowed for each cmake call.
 TIMEOUT_S = 300
 
 _TYPE_CODES = {"Real": "R", "Integer": "I", "Boolean": "B", "String": "S", "Enumeration": "E"}
 _CAUSALITY_CODES = {"input": "i", "output": "o", "parameter": "p", "calculatedParameter": "c",
                     "local": "l", "independent": "n"}
+_VARIABILITY_CODES = {"constant": "c", "fixed": "f", "tunable": "t", "discrete": "d", "continuous": "n"}
 _C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+_FOLDER_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*\Z")
+#: The log categories of fmi2_layer.c (CATEGORIES there), declared in every modelDescription.
+_LOG_CATEGORIES = (("logStatusWarning", "Log messages with fmi2Warning status."),
+                   ("logStatusDiscard", "Log messages with fmi2Discard status."),
+                   ("logStatusError", "Log messages with fmi2Error status."),
+                   ("logStatusFatal", "Log messages with fmi2Fatal status."),
+                   ("logAll", "Log all messages."))
+
+
+@dataclass(frozen=True)
+class CModel:
+    """A native C model: what ``build_c_fmu`` needs besides the shared layer.
+
+    Attributes
+    ----------
+    identifier : str
+        FMI model identifier and model name, e.g. ``"ArmPlantC"``; names the binary.
+    model_dir : pathlib.Path
+        Folder holding the model file ``model.c`` (the hooks of ``fmi2/fmi2_model.h``);
+        its name is the model's folder in ``sources/``.
+    twin : pathlib.Path
+        An FMU, or a bare modelDescription.xml, whose ModelVariables, UnitDefinitions,
+        DefaultExperiment and ModelStructure the C FMU takes over.
+    label : str
+        How build messages name the model ("compiling <label> failed: …"); default the identifier.
+    """
+
+    identifier: str
+    model_dir: Path
+    twin: Path
+    label: str = ""
 
 
 def fmi_include_dir() -> Path:
@@ -63,12 +111,12 @@ def fmi_include_dir() -> Path:
 
 
 def _variables(md_xml: bytes) -> list[dict]:
-    """The ScalarVariables of a modelDescription as dicts (name, vr, type, causality, start, unit)."""
+    """The ScalarVariables of a modelDescription as dicts (name, vr, type, causality, variability, start, unit)."""
     out = []
     for sv in ET.fromstring(md_xml).iter("ScalarVariable"):
         typ = next(iter(sv))
         out.append({"name": sv.get("name"), "vr": int(sv.get("valueReference")), "type": typ.tag,
-                    "causality": sv.get("causality", "local"), "variability": sv.get("variability"),
+                    "causality": sv.get("causality", "local"), "variability": sv.get("variability", "continuous"),
                     "start": typ.get("start"), "unit": typ.get("unit")})
     return out
 
@@ -83,38 +131,46 @@ def _c_literal(var: dict) -> str:
     return repr(value)  # shortest round-trip form; C reads it to the same double
 
 
-def generate_header(md_xml: bytes, guid: str) -> str:
-    """The C variable table ``armplant_vars.h`` for a modelDescription.
+def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDENTIFIER) -> str:
+    """The C variable table ``model_vars.h`` of a model, from its twin's modelDescription.
 
     Parameters
     ----------
     md_xml : bytes
-        modelDescription.xml of ArmPlant.fmu.
+        modelDescription.xml of the twin FMU (ArmPlant.fmu for ArmPlantC).
     guid : str
         GUID the binary checks in ``fmi2Instantiate``.
+    model_identifier : str
+        The C FMU's model identifier (``MODEL_IDENTIFIER``, the prefix of its log messages).
 
     Returns
     -------
     str
-        C header text: ``VR_<name>``, ``START_<name>`` and ``UNIT_<name>`` macros and the
-        table ``ARMPLANT_VARS`` indexed by value reference.
+        C header text: ``MODEL_IDENTIFIER``, ``MODEL_GUID``, ``MODEL_N_VARS``, ``VR_<name>``,
+        ``START_<name>`` and ``UNIT_<name>`` macros, and the table ``MODEL_VARS`` indexed by value
+        reference (defined only where ``MODEL_VARS_DEFINE`` is, i.e. in fmi2_layer.c).
 
     Raises
     ------
     BuildError
-        If a name is not a C identifier, a type is not supported, or the value
-        references are not 0 … n−1 (the table is indexed by them).
+        If a name is not a C identifier, a type, causality or unit is not supported, or the
+        value references are not 0 … n−1 (the table is indexed by them).
     """
+    if not _C_IDENTIFIER.match(model_identifier):
+        raise BuildError(f"model identifier {model_identifier!r} is not a C identifier")
+    twin = ET.fromstring(md_xml).get("modelName", "the twin FMU")
     variables = sorted(_variables(md_xml), key=lambda v: v["vr"])
-    if [v["vr"] for v in variables] != list(range(len(variables))):
-        raise BuildError("value references of ArmPlant are not 0..n-1; the C variable table needs them dense")
+    if not variables or [v["vr"] for v in variables] != list(range(len(variables))):
+        raise BuildError(f"value references of {twin} are not 0..n-1; the C variable table needs them dense")
     lines = [
-        "/* Generated by cosim/build_c.py from the modelDescription.xml of ArmPlant.fmu: do not edit. */",
-        "#ifndef ARMPLANT_VARS_H",
-        "#define ARMPLANT_VARS_H",
+        f"/* Generated by cosim/build/native.py from the modelDescription.xml of {twin}: do not edit.",
+        " * Included by fmi2/fmi2_model.h, which defines ModelVariable. */",
+        "#ifndef MODEL_VARS_H",
+        "#define MODEL_VARS_H",
         "",
-        f'#define ARMPLANT_GUID "{guid}"',
-        f"#define ARMPLANT_N_VARS {len(variables)}",
+        f'#define MODEL_IDENTIFIER "{model_identifier}"',
+        f'#define MODEL_GUID "{guid}"',
+        f"#define MODEL_N_VARS {len(variables)}",
         "",
     ]
     table = []
@@ -123,25 +179,27 @@ def generate_header(md_xml: bytes, guid: str) -> str:
         if not _C_IDENTIFIER.match(name):
             raise BuildError(f"variable name {name!r} is not a C identifier")
         if v["type"] not in ("Real", "Integer"):
-            raise BuildError(f"variable {name}: type {v['type']} is not supported by the C plant")
+            raise BuildError(f"variable {name}: type {v['type']} is not supported by the C layer")
+        if v["causality"] not in _CAUSALITY_CODES or v["variability"] not in _VARIABILITY_CODES:
+            raise BuildError(f"variable {name}: causality {v['causality']} / variability {v['variability']} "
+                             "is not FMI 2.0")
         lines.append(f"#define VR_{name} {v['vr']}u")
         if v["start"] is not None:
             lines.append(f"#define START_{name} {_c_literal(v)}")
         if v["unit"] is not None:
+            if not re.fullmatch(r"[^\"\\\n]*", v["unit"]):
+                raise BuildError(f"variable {name}: unit {v['unit']!r} cannot be a C string literal")
             lines.append(f'#define UNIT_{name} "{v["unit"]}"')
-        table.append(f'    {{"{name}", \'{_TYPE_CODES[v["type"]]}\', \'{_CAUSALITY_CODES[v["causality"]]}\'}},')
+        codes = (_TYPE_CODES[v["type"]], _CAUSALITY_CODES[v["causality"]], _VARIABILITY_CODES[v["variability"]])
+        table.append(f'    {{"{name}", \'{codes[0]}\', \'{codes[1]}\', \'{codes[2]}\'}},')
     lines += [
         "",
-        "/* type: R(eal), I(nteger), B(oolean), S(tring); causality: i(nput), o(utput), p(arameter), ... */",
-        "typedef struct {",
-        "    const char *name;",
-        "    char type;",
-        "    char causality;",
-        "} ArmPlantVar;",
-        "",
-        "static const ArmPlantVar ARMPLANT_VARS[ARMPLANT_N_VARS] = {",
+        "#ifdef MODEL_VARS_DEFINE",
+        "/* name, type, causality, variability: codes in fmi2/fmi2_model.h */",
+        "const ModelVariable MODEL_VARS[MODEL_N_VARS] = {",
         *table,
         "};",
+        "#endif",
         "",
         "#endif",
         "",
@@ -149,39 +207,65 @@ def generate_header(md_xml: bytes, guid: str) -> str:
     return "\n".join(lines)
 
 
-def c_model_description(md_xml: bytes, guid: str, generation_tool: str) -> bytes:
-    """The modelDescription.xml of ArmPlantC, made from ArmPlant's.
+def _set_log_categories(root: ET.Element) -> None:
+    """Declare the layer's log categories, in their place in the FMI 2.0 element order."""
+    cats = root.find("LogCategories")
+    if cats is None:
+        cats = ET.Element("LogCategories")
+        later = ("DefaultExperiment", "VendorAnnotations", "ModelVariables", "ModelStructure")
+        index = next((i for i, child in enumerate(root) if child.tag in later), len(root))
+        root.insert(index, cats)
+    for child in list(cats):
+        cats.remove(child)
+    for name, description in _LOG_CATEGORIES:
+        ET.SubElement(cats, "Category", name=name, description=description)
+
+
+def c_model_description(md_xml: bytes, guid: str, generation_tool: str, *,
+                        model_identifier: str = MODEL_IDENTIFIER,
+                        source_files: tuple[str, ...] = (LAYER_SOURCE, f"{PLANT_FOLDER}/{MODEL_FILE}")) -> bytes:
+    """The modelDescription.xml of a C FMU, made from its twin's.
 
     Parameters
     ----------
     md_xml : bytes
-        modelDescription.xml of ArmPlant.fmu (units, InitialUnknowns already added).
+        modelDescription.xml of the twin FMU (for ArmPlantC: ArmPlant's, units and
+        InitialUnknowns already added).
     guid : str
         The new GUID.
     generation_tool : str
         Value of ``generationTool``.
+    model_identifier : str
+        Model name and identifier of the C FMU.
+    source_files : tuple of str
+        The C files to compile, relative to ``sources/`` (FMI 2.0 ``SourceFiles``).
 
     Returns
     -------
     bytes
-        The same ModelVariables, UnitDefinitions, DefaultExperiment and ModelStructure;
-        model name and identifier ``ArmPlantC``, ``needsExecutionTool="false"``, FMU
-        state get/set and serialization declared, ``sources/armplant.c`` listed.
+        The same ModelVariables, UnitDefinitions, DefaultExperiment and ModelStructure; model
+        name and identifier ``model_identifier``, ``needsExecutionTool="false"``, FMU state
+        get/set and serialization declared, the layer's log categories, ``source_files`` listed.
+
+    Raises
+    ------
+    BuildError
+        If the twin's modelDescription has no CoSimulation element.
     """
     root = ET.fromstring(md_xml)
-    root.set("modelName", MODEL_IDENTIFIER)
+    root.set("modelName", model_identifier)
     root.set("guid", guid)
     root.set("generationTool", generation_tool)
     root.set("generationDateAndTime", datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
-    description = root.get("description") or "flexible-joint arm plant"
-    root.set("description", f"{description} (native C implementation)")
+    description = root.get("description")
+    root.set("description", f"{description} (native C implementation)" if description else "native C implementation")
     cs = root.find("CoSimulation")
     if cs is None:
-        raise BuildError("ArmPlant's modelDescription has no CoSimulation element")
+        raise BuildError(f"the modelDescription of {model_identifier}'s twin has no CoSimulation element")
     for key in list(cs.attrib):
         del cs.attrib[key]
     cs.attrib.update({
-        "modelIdentifier": MODEL_IDENTIFIER,
+        "modelIdentifier": model_identifier,
         "needsExecutionTool": "false",
         "canHandleVariableCommunicationStepSize": "true",
         "canInterpolateInputs": "false",
@@ -196,12 +280,14 @@ def c_model_description(md_xml: bytes, guid: str, generation_tool: str) -> bytes
     for child in list(cs):
         cs.remove(child)
     sources = ET.SubElement(cs, "SourceFiles")
-    ET.SubElement(sources, "File", name="armplant.c")
+    for name in source_files:
+        ET.SubElement(sources, "File", name=name)
+    _set_log_categories(root)
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _first_error(output: str, source_dir: Path) -> str:
+def _first_error(output: str, staged: Path) -> str:
     """The most useful single line of a failed cmake or compiler run."""
     lines = [ln.rstrip() for ln in output.splitlines()]
     for i, line in enumerate(lines):
@@ -209,13 +295,15 @@ def _first_error(output: str, source_dir: Path) -> str:
             detail = next((ln.strip() for ln in lines[i + 1:] if ln.strip()), "")
             return f"{line.strip()} {detail}".strip()
         if re.search(r"(\berror\b\s*:|undefined reference|fatal error)", line, re.IGNORECASE):
-            # compiler paths of the temporary build folder say nothing: keep the file name
-            return re.sub(r"\S*/([^/\s]+\.[ch]:)", r"\1", line.strip()).replace(str(source_dir) + "/", "")
+            # the temporary folder says nothing: name files as in sources/ ("armplant/model.c:12:3"),
+            # others by their folder and name
+            line = line.strip().replace(str(staged) + "/", "")
+            return re.sub(r"\S*/([^/\s]+/[^/\s]+\.[ch]:)", r"\1", line)
     tail = [ln.strip() for ln in lines if ln.strip()]
     return tail[-1] if tail else "no output"
 
 
-def _run(cmd: list[str], what: str, source_dir: Path, cwd: Path) -> str:
+def _run(cmd: list[str], what: str, staged: Path, cwd: Path) -> str:
     """Run one build command; its combined output, or BuildError with the first error line."""
     try:
         done = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=TIMEOUT_S, check=False,
@@ -226,7 +314,7 @@ def _run(cmd: list[str], what: str, source_dir: Path, cwd: Path) -> str:
         raise BuildError(f"{what}: no result after {TIMEOUT_S} s") from None
     output = done.stdout + done.stderr
     if done.returncode != 0:
-        raise BuildError(f"{what} failed: {_first_error(output, source_dir)}")
+        raise BuildError(f"{what} failed: {_first_error(output, staged)}")
     return output
 
 
@@ -240,10 +328,116 @@ def _find_compiler() -> str:
     raise BuildError(f"no C compiler found on PATH (looked for {', '.join(candidates)}); install gcc or set CC")
 
 
-def _read_model_description(fmu: Path) -> bytes:
-    """modelDescription.xml of an FMU archive."""
-    with zipfile.ZipFile(fmu) as z:
-        return z.read("modelDescription.xml")
+def _toolchain(identifier: str) -> tuple[str, Path]:
+    """cmake and the FMI headers, after checking that a C compiler is there: BuildError if one is missing."""
+    cmake = shutil.which("cmake")
+    if cmake is None:
+        raise BuildError(f"cmake not found on PATH; install CMake >= 3.16 to build {identifier}.fmu")
+    _find_compiler()
+    return cmake, fmi_include_dir()
+
+
+def _read_model_description(path: Path) -> bytes:
+    """modelDescription.xml of an FMU archive, or the file itself if it is not an archive."""
+    if not path.is_file():
+        raise BuildError(f"no twin FMU or modelDescription.xml at {path}")
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as z:
+            return z.read("modelDescription.xml")
+    return path.read_bytes()
+
+
+def _source_files(model: CModel, native_dir: Path) -> dict[str, bytes]:
+    """What ``sources/`` holds besides the generated header: path there -> content."""
+    folder = model.model_dir.name
+    if not _FOLDER_NAME.match(folder) or folder == "fmi2":
+        raise BuildError(f"model folder name {folder!r} cannot be a folder of sources/ (fmi2/ is the layer's)")
+    paths = {"CMakeLists.txt": native_dir / "CMakeLists.txt",
+             **{name: native_dir / name for name in LAYER_FILES},
+             f"{folder}/{MODEL_FILE}": model.model_dir / MODEL_FILE}
+    missing = [str(p) for p in paths.values() if not p.is_file()]
+    if missing:
+        raise BuildError(f"missing C sources: {', '.join(missing)}")
+    return {name: path.read_bytes() for name, path in paths.items()}
+
+
+def _guid(identifier: str, files: dict[str, bytes], header: str) -> str:
+    """A GUID that is a digest of everything that makes the binary."""
+    h = hashlib.sha256(identifier.encode() + b"\0" + header.encode())
+    for name in sorted(files):
+        h.update(b"\0" + name.encode() + b"\0" + str(len(files[name])).encode() + b"\0" + files[name])
+    return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"ts-pdc-cosim/{identifier}/{h.hexdigest()}")) + "}"
+
+
+def build_c_fmu(model: CModel, out_dir: str | Path, *, native_dir: str | Path | None = None) -> Path:
+    """Compile a C model with the shared FMI 2.0 layer and package ``<identifier>.fmu``.
+
+    Parameters
+    ----------
+    model : CModel
+        Identifier, model folder (``model.c``) and twin of the model.
+    out_dir : str or pathlib.Path
+        Folder for the FMU (created if needed).
+    native_dir : str or pathlib.Path, optional
+        Folder with ``CMakeLists.txt`` and the layer ``fmi2/``; default the repository's ``native/``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_dir/<identifier>.fmu`` holding modelDescription.xml,
+        ``binaries/<platform>/<identifier><ext>`` and ``sources/``: CMakeLists.txt, the layer
+        ``fmi2/``, ``<model folder>/model.c`` and the generated ``model_vars.h``, everything the
+        binary is built from. The FMU is written to a ``.part`` file and renamed when complete.
+
+    Raises
+    ------
+    BuildError
+        One line: cmake or a C compiler missing, sources missing, or configuring or compiling
+        failed (with the compiler's first error line).
+    """
+    import fmpy
+
+    native = Path(native_dir) if native_dir is not None else NATIVE_DIR
+    ident, label = model.identifier, model.label or model.identifier
+    if not _C_IDENTIFIER.match(ident):
+        raise BuildError(f"model identifier {ident!r} is not a C identifier")
+    files = _source_files(model, native)
+    cmake, include = _toolchain(ident)
+    md_twin = _read_model_description(Path(model.twin))
+    guid = _guid(ident, files, generate_header(md_twin, "", ident))
+    files[HEADER_NAME] = generate_header(md_twin, guid, ident).encode()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f"{ident.lower()}_") as tmp_name:
+        tmp = Path(tmp_name)
+        staged = tmp / "sources"  # built from exactly what the FMU carries
+        for name, content in files.items():
+            (staged / name).parent.mkdir(parents=True, exist_ok=True)
+            (staged / name).write_bytes(content)
+        build = tmp / "build"
+        configured = _run([cmake, "-S", str(staged), "-B", str(build), f"-DFMI_INCLUDE_DIR={include}",
+                           f"-DMODEL_IDENTIFIER={ident}", f"-DMODEL_DIR={model.model_dir.name}",
+                           "-DCMAKE_BUILD_TYPE="], f"configuring {label} (cmake)", staged, tmp)
+        _run([cmake, "--build", str(build)], f"compiling {label}", staged, tmp)
+        library = build / f"{ident}{fmpy.sharedLibraryExtension}"
+        if not library.is_file():
+            raise BuildError(f"the build made no {library.name}")
+        compiler = re.search(r"The C compiler identification is (.+)", configured)
+        tool = f"ts-pdc-cosim cosim/build/native.py (CMake, {compiler.group(1).strip() if compiler else 'C compiler'})"
+        md = c_model_description(md_twin, guid, tool, model_identifier=ident,
+                                 source_files=(LAYER_SOURCE, f"{model.model_dir.name}/{MODEL_FILE}"))
+        fmu = out / f"{ident}.fmu"
+        partial = fmu.with_suffix(".fmu.part")
+        try:
+            with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr("modelDescription.xml", md)
+                z.write(library, f"binaries/{fmpy.platform}/{library.name}")
+                for name in sorted(files):
+                    z.writestr(f"sources/{name}", files[name])
+            partial.replace(fmu)
+        finally:
+            partial.unlink(missing_ok=True)
+    return fmu
 
 
 def build_c_plant(out_dir: str | Path, *, python_fmu: str | Path | None = None,
@@ -258,14 +452,13 @@ def build_c_plant(out_dir: str | Path, *, python_fmu: str | Path | None = None,
         An ArmPlant.fmu whose modelDescription.xml defines the interface. By default
         ArmPlant.fmu is built afresh (``cosim.build.pythonfmus.build_plant``) in a temporary folder.
     source_dir : str or pathlib.Path, optional
-        Folder with ``armplant.c`` and ``CMakeLists.txt``; default the repository's ``plant_c/``.
+        Folder laid out as ``native/`` (CMakeLists.txt, ``fmi2/``, ``armplant/model.c``);
+        default the repository's ``native/``.
 
     Returns
     -------
     pathlib.Path
-        ``out_dir/ArmPlantC.fmu`` holding modelDescription.xml,
-        ``binaries/<platform>/ArmPlantC<ext>`` and ``sources/`` (the C source and the
-        generated header).
+        ``out_dir/ArmPlantC.fmu`` (see ``build_c_fmu``).
 
     Raises
     ------
@@ -273,48 +466,14 @@ def build_c_plant(out_dir: str | Path, *, python_fmu: str | Path | None = None,
         One line: cmake or a C compiler missing, or configuring or compiling failed
         (with the compiler's first error line).
     """
-    import fmpy
+    native = Path(source_dir) if source_dir is not None else NATIVE_DIR
 
-    src = Path(source_dir) if source_dir is not None else SOURCE_DIR
-    if not (src / "armplant.c").is_file() or not (src / "CMakeLists.txt").is_file():
-        raise BuildError(f"no armplant.c and CMakeLists.txt in {src}")
-    cmake = shutil.which("cmake")
-    if cmake is None:
-        raise BuildError("cmake not found on PATH; install CMake >= 3.16 to build ArmPlantC.fmu")
-    _find_compiler()
-    include = fmi_include_dir()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="armplantc_") as tmp_name:
-        tmp = Path(tmp_name)
-        md_python = _read_model_description(Path(python_fmu) if python_fmu is not None
-                                            else build_plant(tmp / "python"))
-        source = (src / "armplant.c").read_bytes()
-        # The GUID is a digest of what makes the binary: the C source and the variable table.
-        digest = hashlib.sha256(source + generate_header(md_python, "").encode()).hexdigest()
-        guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"ts-pdc-cosim/ArmPlantC/{digest}")) + "}"
-        header = generate_header(md_python, guid)
-        gen = tmp / "generated"
-        gen.mkdir()
-        (gen / HEADER_NAME).write_text(header)
-        build = tmp / "build"
-        configured = _run([cmake, "-S", str(src), "-B", str(build), f"-DFMI_INCLUDE_DIR={include}",
-                           f"-DARMPLANT_GENERATED_DIR={gen}", "-DCMAKE_BUILD_TYPE="],
-                          "configuring the C plant (cmake)", src, tmp)
-        _run([cmake, "--build", str(build)], "compiling the C plant", src, tmp)
-        library = build / f"{MODEL_IDENTIFIER}{fmpy.sharedLibraryExtension}"
-        if not library.is_file():
-            raise BuildError(f"the build made no {library.name}")
-        compiler = re.search(r"The C compiler identification is (.+)", configured)
-        tool = f"ts-pdc-cosim cosim/build_c.py (CMake, {compiler.group(1).strip() if compiler else 'C compiler'})"
-        md = c_model_description(md_python, guid, tool)
-        fmu = out / f"{MODEL_IDENTIFIER}.fmu"
-        partial = fmu.with_suffix(".fmu.part")
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("modelDescription.xml", md)
-            z.write(library, f"binaries/{fmpy.platform}/{library.name}")
-            z.writestr("sources/armplant.c", source)
-            z.writestr(f"sources/{HEADER_NAME}", header)
-            z.write(src / "CMakeLists.txt", "sources/CMakeLists.txt")
-        partial.replace(fmu)
-    return fmu
+    def plant(twin: Path) -> CModel:
+        return CModel(MODEL_IDENTIFIER, native / PLANT_FOLDER, twin, label="the C plant")
+
+    if python_fmu is not None:
+        return build_c_fmu(plant(Path(python_fmu)), out_dir, native_dir=native)
+    _source_files(plant(Path()), native)  # a missing file or tool fails before ArmPlant.fmu is built
+    _toolchain(MODEL_IDENTIFIER)
+    with tempfile.TemporaryDirectory(prefix="armplant_twin_") as tmp:
+        return build_c_fmu(plant(build_plant(Path(tmp))), out_dir, native_dir=native)
