@@ -4,8 +4,8 @@
 # Normally driven by cosim/build/native.py (build_c_fmu), which writes model_vars.h from the
 # twin FMU's modelDescription.xml and packages the FMU. By hand, from this folder or from an
 # FMU's sources/ (which holds this file, fmi2/, the model folder and model_vars.h):
-#   cmake -S <this folder> -B build -DFMI_INCLUDE_DIR=<fmpy>/c-code -DMODEL_IDENTIFIER=ArmPlantC \
-#         -DMODEL_DIR=armplant -DMODEL_GENERATED_DIR=<dir of model_vars.h>
+#   cmake -S <this folder> -B build -DFMI_INCLUDE_DIR=<fmpy>/c-code -DMODEL_IDENTIFIER=<identifier> \
+#         -DMODEL_DIR=<model folder> [-DMODEL_GENERATED_DIR=<dir of model_vars.h>]
 #   cmake --build build
 cmake_minimum_required(VERSION 3.16)
 
