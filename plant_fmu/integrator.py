@@ -79,7 +79,7 @@ def dopri_advance(
     ``y_i = x_i + h·(a_j1·k1_i + a_j2·k2_i + …)``, error ``h·Σ e_j·k_j,i``, and the RMS norm
     ``sqrt(Σ_i q_i·q_i / 6)`` with ``q_i = err_i / (atol_i + rtol·max(|x_i|, |x_new,i|))`` summed
     for i = 0…5 (atol_i = atol for the angles, atol_omega for the velocities);
-    plant_c/armplant.c does the same operations.
+    native/armplant/model.c does the same operations.
 
     Why a separate velocity tolerance: near rest the friction curve is stiff (≈ −1270 1/s for
     |ωm| < v_eps) and a tight absolute bound on the velocities forces steps far shorter than
