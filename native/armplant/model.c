@@ -1,5 +1,5 @@
 /*
- * ArmPlantC: the flexible-joint arm of shared/modeling.md section 1 as a native FMI 2.0
+ * ArmPlantC: the flexible-joint arm of docs/model.md section 1 as a native FMI 2.0
  * co-simulation slave. A second, independent implementation of plant_fmu (model.py,
  * integrator.py, slave.py), held to it by tests/test_c_plant.py: same variables, same physics,
  * same integrators with the same floating-point operations in the same order, same validation.
