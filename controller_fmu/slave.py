@@ -18,7 +18,7 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from controller_fmu import pdc
+from controller_fmu import pdc, saturation
 from controller_fmu.interface import gain_name
 from fmu_common import guards
 from plant_fmu import model
@@ -147,7 +147,7 @@ class TSPDCController(Fmi2Slave):
         for k, (lo, hi) in enumerate(zip(self.z_min, self.z_max)):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 return f"parameters z_min[{k + 1}] < z_max[{k + 1}] required, got {lo!r}, {hi!r}"
-        return guards.torque_limit_problem(self.tau_max)
+        return saturation.torque_limit_problem(self.tau_max)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         problem = guards.step_refusal("TSPDCController", self.refused, step_size)
@@ -169,7 +169,7 @@ class TSPDCController(Fmi2Slave):
                      f"(memberships clipped)", status=Fmi2Status.warning)
         self.in_region = inside
         self.w = w = pdc.rule_weights(z, self.z_min, self.z_max)
-        self.tau_in = guards.saturate(pdc.pdc_torque(w, self.K, x, theta_ref), self.tau_max)
+        self.tau_in = saturation.saturate(pdc.pdc_torque(w, self.K, x, theta_ref), self.tau_max)
         return True
 
     # -- FMU state -------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+from controller_fmu import saturation
 from controller_fmu.interface import gain_name
 from fmu_common import guards
 from plant_fmu import model
@@ -91,7 +92,7 @@ class LinearController(Fmi2Slave):
         for i, v in enumerate(self.K):
             if not math.isfinite(v):
                 return f"parameter {gain_name(1, i + 1)} must be finite, got {v!r}"
-        return guards.torque_limit_problem(self.tau_max)
+        return saturation.torque_limit_problem(self.tau_max)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         problem = guards.step_refusal("LinearController", self.refused, step_size)
@@ -113,7 +114,7 @@ class LinearController(Fmi2Slave):
         if not math.isfinite(tau):
             self.log(f"LinearController: torque is {tau!r} at t = {t:g} s (overflow)", status=Fmi2Status.error)
             return False
-        self.tau_in = guards.saturate(tau, self.tau_max)
+        self.tau_in = saturation.saturate(tau, self.tau_max)
         return True
 
     # -- FMU state -------------------------------------------------------------------------------

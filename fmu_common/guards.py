@@ -1,5 +1,7 @@
-"""Checks every slave makes before a step, and the controllers' torque limit (standard library
-only; bundled in each FMU)."""
+"""Checks every slave makes before a step (standard library only; bundled in each FMU).
+
+The controllers' torque limit is controller law: ``controller_fmu.saturation``.
+"""
 
 from __future__ import annotations
 
@@ -26,14 +28,3 @@ def non_finite_input(names, values) -> str | None:
             return f"input {name} is {v!r}"
     return None
 
-
-def torque_limit_problem(tau_max: float) -> str | None:
-    """Why ``tau_max`` (N·m, 0 = no limit) cannot be used, or None."""
-    if not (math.isfinite(tau_max) and tau_max >= 0.0):
-        return f"parameter tau_max must be >= 0 N.m, got {tau_max!r}"
-    return None
-
-
-def saturate(tau: float, tau_max: float) -> float:
-    """τ clipped to ±tau_max (N·m); tau_max = 0 means no limit."""
-    return min(max(tau, -tau_max), tau_max) if tau_max > 0.0 else tau

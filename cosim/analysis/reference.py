@@ -13,8 +13,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from control_design.synthesis import Design
-from controller_fmu import pdc
-from fmu_common import guards
+from controller_fmu import pdc, saturation
 from plant_fmu import model
 
 
@@ -37,7 +36,7 @@ def pdc_law(design: Design, theta_ref: float = 0.0, tau_max: float = 0.0):
         return pdc.rule_weights(pdc.premise_values(ts.structure, m, x), ts.z_min, ts.z_max)
 
     def u(x):
-        return guards.saturate(pdc.pdc_torque(weights(x), gains, x, theta_ref), tau_max)
+        return saturation.saturate(pdc.pdc_torque(weights(x), gains, x, theta_ref), tau_max)
 
     return u, weights
 

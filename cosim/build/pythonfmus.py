@@ -148,7 +148,7 @@ def build_controller(design: dict, out_dir: str | Path) -> Path:
     with tempfile.TemporaryDirectory(prefix="tspdc_") as tmp:
         script = _stage(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt",
                         [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "pdc.py",
-                         CONTROLLER_DIR / "interface.py"])
+                         CONTROLLER_DIR / "interface.py", CONTROLLER_DIR / "saturation.py"])
         design_file = Path(tmp) / "tspdc_design.json"
         design_file.write_text(json.dumps(design, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], out / "TSPDCController.fmu")
@@ -187,7 +187,8 @@ def build_linear_controller(K, out_dir: str | Path, info: dict | None = None) ->
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="linctl_") as tmp:
         script = _stage(Path(tmp), LIN_DIR / "slave.py", "linctl_slave", "linctl_rt",
-                        [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "interface.py"])
+                        [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "interface.py",
+                         CONTROLLER_DIR / "saturation.py"])
         gain_file = Path(tmp) / LINEAR_GAIN_FILE
         gain_file.write_text(json.dumps({"format": "linctl-gain/1", "K": gains, **(info or {})}, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "linctl_rt", [gain_file], out / LINEAR_FMU_NAME)
