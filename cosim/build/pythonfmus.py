@@ -41,7 +41,16 @@ class BuildError(Exception):
 
 
 def _stage(dest: Path, slave: Path, slave_name: str, package: str, modules: list[Path]) -> Path:
-    """Copy the slave script and runtime modules into ``dest`` with renamed imports."""
+    """Copy the slave script and runtime modules into ``dest`` with renamed imports.
+
+    The modules land flat in one package (``plant_fmu/model.py`` becomes ``package/model.py``),
+    so two of them with one basename would overwrite each other: that raises BuildError.
+    """
+    names = [src.name for src in modules]
+    clashes = [src for src in modules if names.count(src.name) > 1 or src.name == "__init__.py"]
+    if clashes:
+        raise BuildError(f"cannot bundle {', '.join(map(str, clashes))} into {package}: the bundle is flat, "
+                         "so runtime modules need distinct basenames (and none may be __init__.py)")
     rename = re.compile(r"\b(plant_fmu|controller_fmu|fmu_common)\b")
     pkg = dest / package
     pkg.mkdir(parents=True)
