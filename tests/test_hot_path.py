@@ -150,20 +150,20 @@ def test_plant_get_set_real_equal_pythonfmu(plant_slave):
         s.x0[:] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
         if initialized:
             s.exit_initialization_mode()
-            s.tau_in = 0.7
+            s.inputs[0] = 0.7  # tau_in
             s.do_step(0.0, 1e-3)
         for vr in vrs:
             _same_get(s, [vr])
         for mix in (outputs, outputs[::-1], [outputs[3], vrs[-1], outputs[0]], vrs, []):
             _same_get(s, list(mix))
     s, twin = ArmPlant(instance_name="ours", resources=None), ArmPlant(instance_name="twin", resources=None)
-    s.set_real([s._tau_vr], [1.25])
-    Fmi2Slave.set_real(twin, [twin._tau_vr], [1.25])
-    assert s.tau_in == twin.tau_in == 1.25
-    mixed = [s._tau_vr, vrs[-1], vrs[-4]]
+    s.set_real(s._input_vrs, [1.25])  # [tau_in]
+    Fmi2Slave.set_real(twin, twin._input_vrs, [1.25])
+    assert s.inputs == twin.inputs == [1.25]
+    mixed = [s._input_vrs[0], vrs[-1], vrs[-4]]
     s.set_real(mixed, [2.0, 3e-4, 0.01])
     Fmi2Slave.set_real(twin, mixed, [2.0, 3e-4, 0.01])
-    assert s._get_fmu_state()["tau_in"] == twin._get_fmu_state()["tau_in"] == 2.0
+    assert s._get_fmu_state()["inputs"] == twin._get_fmu_state()["inputs"] == [2.0]
     assert s.opt == twin.opt and s.par == twin.par and s.x0 == twin.x0
 
 

@@ -34,6 +34,12 @@ LIN_DIR = Path(controller_lin.__file__).parent
 COMMON_DIR = Path(fmu_common.__file__).parent
 LINEAR_FMU_NAME = f"{controller_lin.MODEL_NAME}.fmu"
 LINEAR_GAIN_FILE = "linctl_gain.json"  # the slave's resources/ file (controller_lin.slave.GAIN_FILE)
+#: The runtime modules bundled into each FMU beside its slave script (flat, so distinct basenames).
+_SLAVE_RUNTIME = [COMMON_DIR / "slavebase.py", COMMON_DIR / "guards.py", PLANT_DIR / "model.py"]
+PLANT_RUNTIME = [*_SLAVE_RUNTIME, PLANT_DIR / "integrator.py", PLANT_DIR / "interface.py"]
+TSPDC_RUNTIME = [*_SLAVE_RUNTIME, CONTROLLER_DIR / "pdc.py", CONTROLLER_DIR / "interface.py",
+                 CONTROLLER_DIR / "saturation.py"]
+LINEAR_RUNTIME = [*_SLAVE_RUNTIME, CONTROLLER_DIR / "interface.py", CONTROLLER_DIR / "saturation.py"]
 
 
 class BuildError(Exception):
@@ -140,9 +146,7 @@ def build_plant(out_dir: str | Path) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="armplant_") as tmp:
-        script = _stage(Path(tmp), PLANT_DIR / "slave.py", "armplant_slave", "armplant_rt",
-                        [PLANT_DIR / "model.py", PLANT_DIR / "integrator.py", PLANT_DIR / "interface.py",
-                         COMMON_DIR / "guards.py"])
+        script = _stage(Path(tmp), PLANT_DIR / "slave.py", "armplant_slave", "armplant_rt", PLANT_RUNTIME)
         fmu = _pythonfmu_build(script, Path(tmp) / "armplant_rt", [], out / "ArmPlant.fmu")
     defaults = asdict(ArmParams())
     defaults.update({name: info[1] for name, info in INTEGRATOR_PARAMETERS.items()})
@@ -155,9 +159,7 @@ def build_controller(design: dict, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="tspdc_") as tmp:
-        script = _stage(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt",
-                        [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "pdc.py",
-                         CONTROLLER_DIR / "interface.py", CONTROLLER_DIR / "saturation.py"])
+        script = _stage(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt", TSPDC_RUNTIME)
         design_file = Path(tmp) / "tspdc_design.json"
         design_file.write_text(json.dumps(design, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], out / "TSPDCController.fmu")
@@ -195,9 +197,7 @@ def build_linear_controller(K, out_dir: str | Path, info: dict | None = None) ->
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="linctl_") as tmp:
-        script = _stage(Path(tmp), LIN_DIR / "slave.py", "linctl_slave", "linctl_rt",
-                        [PLANT_DIR / "model.py", COMMON_DIR / "guards.py", CONTROLLER_DIR / "interface.py",
-                         CONTROLLER_DIR / "saturation.py"])
+        script = _stage(Path(tmp), LIN_DIR / "slave.py", "linctl_slave", "linctl_rt", LINEAR_RUNTIME)
         gain_file = Path(tmp) / LINEAR_GAIN_FILE
         gain_file.write_text(json.dumps({"format": "linctl-gain/1", "K": gains, **(info or {})}, indent=1))
         fmu = _pythonfmu_build(script, Path(tmp) / "linctl_rt", [gain_file], out / LINEAR_FMU_NAME)
