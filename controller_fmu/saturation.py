@@ -18,3 +18,14 @@ def saturate(tau: float, tau_max: float) -> float:
     """τ clipped to ±tau_max (N·m); tau_max = 0 means no limit."""
     return min(max(tau, -tau_max), tau_max) if tau_max > 0.0 else tau
 
+
+
+def torque_problem(tau: float, t: float) -> str | None:
+    """``torque is VALUE at t = T s (overflow)`` when the law's torque is not finite, or None.
+
+    Finite inputs can still overflow the law (huge gains or states); such a torque is never
+    held as the output.
+    """
+    if math.isfinite(tau):
+        return None
+    return f"torque is {tau!r} at t = {t:g} s (overflow)"

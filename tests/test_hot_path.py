@@ -190,20 +190,20 @@ def test_controller_get_set_equal_pythonfmu(controller_slave, tmp_path):
     x = [0.01, 0.008, 0.03, 0.2, -0.1, 0.05]
     s.set_real(s._input_vrs, x)
     Fmi2Slave.set_real(twin, twin._input_vrs, x)
-    assert s.x == twin.x == x
+    assert s.inputs[:6] == twin.inputs[:6] == x
     theta_ref_vr = next(vr for vr, v in s.vars.items() if v.name == "theta_ref")
     mixed = [s._input_vrs[2], theta_ref_vr, s._input_vrs[0]]
     s.set_real(mixed, [0.5, 0.02, -0.5])
     Fmi2Slave.set_real(twin, mixed, [0.5, 0.02, -0.5])
-    assert (s.x, s.theta_ref) == (twin.x, twin.theta_ref)
+    assert s.inputs == twin.inputs  # the six states, then theta_ref
     s.exit_initialization_mode()
     assert s.do_step(0.0, 1e-3)
     for vr in _real_vrs(s):
         _same_get(s, [vr])
     for mix in (s._output_vrs, s._output_vrs[::-1], [s._output_vrs[1], theta_ref_vr], []):
         _same_get(s, list(mix))
-    assert s.get_boolean([s._in_region_vr]) == Fmi2Slave.get_boolean(s, [s._in_region_vr]) == [True]
-    bool_and_real = [s._in_region_vr, s._output_vrs[0]]
+    assert s.get_boolean([s._flag_vr]) == Fmi2Slave.get_boolean(s, [s._flag_vr]) == [True]
+    bool_and_real = [s._flag_vr, s._output_vrs[0]]
     with pytest.raises(TypeError) as ours:
         s.get_boolean(bool_and_real)
     with pytest.raises(TypeError) as theirs:
@@ -220,13 +220,13 @@ def test_controller_get_set_equal_pythonfmu(controller_slave, tmp_path):
 def test_controller_reports_the_first_non_finite_input(controller_slave):
     s = controller_slave
     s.exit_initialization_mode()
-    s.x[4] = math.inf
-    s.theta_ref = math.nan
+    s.inputs[4] = math.inf  # omega_gear
+    s.inputs[6] = math.nan  # theta_ref
     assert not s.do_step(0.0, 1e-3)
     assert "input omega_gear is inf" in s.log_queue[-1].msg
-    s.x[4] = 1e308  # finite inputs whose sum overflows are not refused
-    s.x[5] = 1e308
-    s.theta_ref = 0.0
+    # finite inputs whose sum overflows are not refused (angles and set-point together, so that the
+    # torque stays finite: an overflowing torque is an error of its own, test_slavebase.py)
+    s.inputs[:] = [1e308, 1e308, 1e308, 0.0, 0.0, 0.0, 1e308]
     logged = len(s.log_queue)
     assert s.do_step(1e-3, 1e-3)
     assert len(s.log_queue) == logged
