@@ -19,9 +19,9 @@ that cannot be made returns False (fmi2Discard) and leaves the slave as it was; 
 cannot initialize says so at exitInitializationMode and discards every later doStep with that
 message.
 
-Bundled into each Python FMU (renamed to the FMU's runtime package, as ``slavebase``: the
-bundle is flat, so no module may be called ``slave``): standard library, pythonfmu and the
-project's runtime modules only.
+Bundled into each Python FMU (renamed to the FMU's runtime package). The bundle is flat and its
+module basenames unique, hence ``slavebase`` and not ``slave`` beside the three ``slave.py``.
+Standard library, pythonfmu and the project's runtime modules only.
 """
 
 from __future__ import annotations
@@ -107,7 +107,21 @@ class SlaveBase(Fmi2Slave):
         """What exitInitializationMode does once the checks passed."""
 
     def step(self, t: float, h: float) -> bool:
-        """Advance from t by h > 0 with finite inputs; False (after logging why) to discard the step."""
+        """One doStep, once the guards passed (initialized, h > 0 finite, every input finite).
+
+        Parameters
+        ----------
+        t : float
+            Current communication point (s).
+        h : float
+            Communication step size (s).
+
+        Returns
+        -------
+        bool
+            True when done; False, after logging why (:meth:`fail`), to discard the step, which must
+            then leave the slave as it was.
+        """
         return True
 
     def restored(self) -> None:
@@ -115,10 +129,21 @@ class SlaveBase(Fmi2Slave):
 
     # -- declaring variables ----------------------------------------------------------------------
     def add_input(self, name: str, description: str, *, connected: bool = True) -> Real:
-        """Add a continuous Real input, its value ``self.inputs[k]`` (0.0 until set).
+        """Add a continuous Real input whose value is ``self.inputs[k]``, k counting from 0 (0.0 until set).
 
-        ``connected`` inputs are the ones a master sets every step (the fast set_real path); they
-        come before any other input.
+        Parameters
+        ----------
+        name, description : str
+            The variable's FMI name and description.
+        connected : bool
+            Whether a master sets it every step (the fast set_real path takes the connected inputs
+            together). Connected inputs come first: one added after an unconnected one raises
+            ValueError, which the build's instantiation shows (a programming error, never a run-time one).
+
+        Returns
+        -------
+        pythonfmu.Real
+            The registered variable.
         """
         if connected and len(self._input_vrs) != len(self.inputs):
             raise ValueError(f"connected input {name} added after an unconnected one")  # at build time
@@ -173,7 +198,22 @@ class SlaveBase(Fmi2Slave):
         return var
 
     def add_item_parameter(self, name: str, description: str, attr: str, *path: int | str) -> ScalarVariable:
-        """Add a fixed Real parameter whose value is ``self.<attr>[p0][p1]…`` for ``path`` = (p0, p1, …)."""
+        """Add a fixed Real parameter stored in an item of an attribute.
+
+        Parameters
+        ----------
+        name, description : str
+            The variable's FMI name and description.
+        attr : str
+            Name of the attribute holding it (a list or dict, possibly nested).
+        *path : int or str
+            Indices or keys into it: the value is ``self.<attr>[path[0]][path[1]]…``.
+
+        Returns
+        -------
+        pythonfmu.Real
+            The registered variable.
+        """
         *outer, last = path
 
         def container() -> Any:
@@ -187,8 +227,22 @@ class SlaveBase(Fmi2Slave):
 
     # -- resources --------------------------------------------------------------------------------
     def read_resource(self, filename: str, parse: Callable[[Any], T]) -> T | None:
-        """``parse`` of the JSON in ``resources/filename``, or None when the file is missing, not
-        JSON or ``parse`` raises: then ``load_problem`` says why and initialization will refuse."""
+        """Read a JSON file of the FMU's resources without raising.
+
+        Parameters
+        ----------
+        filename : str
+            File name in the resources folder.
+        parse : callable
+            Turns the file's JSON into what the slave needs; raises (ValueError, KeyError, …) saying
+            what is wrong when it cannot.
+
+        Returns
+        -------
+        object or None
+            ``parse(json)``; None when the file is missing, not JSON or ``parse`` raised: then
+            ``load_problem`` says why and exitInitializationMode refuses.
+        """
         try:
             data = json.loads((Path(self.resources) / filename).read_text())
         except Exception as e:  # noqa: BLE001 - never raise in a slave: refuse to initialize instead
