@@ -7,6 +7,11 @@ from __future__ import annotations
 
 from plant_fmu.model import PARAMETER_INFO, STATE_NAMES, STATE_UNITS
 
+#: Descriptions of a controller's six measured-state inputs, in STATE_NAMES order.
+MEASURED_STATE_TEXT = ("measured motor angle", "measured gear angle", "measured arm angle",
+                       "measured motor angular velocity", "measured gear angular velocity",
+                       "measured arm angular velocity")
+
 #: Units of each structure's premises, in rule-bit order.
 PREMISE_UNITS = {
     "paper16": ("1/s2", "1/s2", "1/s", "1/s2"),
@@ -35,3 +40,12 @@ def controller_units(structure: str, n_rules: int) -> dict[str, str]:
         units[f"z_max[{k}]"] = unit
     units.update({name: info[0] for name, info in PARAMETER_INFO.items()})
     return units
+
+
+def add_measured_state_inputs(slave) -> None:
+    """Add the six measured-state inputs to a controller slave (``slave.inputs[0:6]``, connected).
+
+    ``slave`` is a ``fmu_common.slavebase.SlaveBase``; the inputs come first, as a master sets them.
+    """
+    for name, text in zip(STATE_NAMES, MEASURED_STATE_TEXT):
+        slave.add_input(name, text)

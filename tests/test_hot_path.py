@@ -26,9 +26,22 @@ from plant_fmu.slave import ArmPlant
 # --------------------------------------------------------------------------- integrator
 
 
+# Dormand & Prince (1980), as printed: the stages a_jm and the error weights e_j = b_j − b*_j.
+DP_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+)
+DP_E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
+
+
 def _vector_dopri(p, x, u, h, h_try, rtol, atol, atol_omega, max_substep):
     """Dormand–Prince 5(4) written with lists over the state, as in the textbook."""
-    A, E, f = integrator._A, integrator._E, model.derivatives
+    A, E, f = DP_A, DP_E, model.derivatives
     t, n_evals, k1 = 0.0, 1, f(p, x, u)
     step, h_next = min(h_try, max_substep, h), None
     while h - t > 1e-15 * h:
@@ -150,20 +163,20 @@ def test_plant_get_set_real_equal_pythonfmu(plant_slave):
         s.x0[:] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
         if initialized:
             s.exit_initialization_mode()
-            s.tau_in = 0.7
+            s.inputs[0] = 0.7  # tau_in
             s.do_step(0.0, 1e-3)
         for vr in vrs:
             _same_get(s, [vr])
         for mix in (outputs, outputs[::-1], [outputs[3], vrs[-1], outputs[0]], vrs, []):
             _same_get(s, list(mix))
     s, twin = ArmPlant(instance_name="ours", resources=None), ArmPlant(instance_name="twin", resources=None)
-    s.set_real([s._tau_vr], [1.25])
-    Fmi2Slave.set_real(twin, [twin._tau_vr], [1.25])
-    assert s.tau_in == twin.tau_in == 1.25
-    mixed = [s._tau_vr, vrs[-1], vrs[-4]]
+    s.set_real(s._input_vrs, [1.25])  # [tau_in]
+    Fmi2Slave.set_real(twin, twin._input_vrs, [1.25])
+    assert s.inputs == twin.inputs == [1.25]
+    mixed = [s._input_vrs[0], vrs[-1], vrs[-4]]
     s.set_real(mixed, [2.0, 3e-4, 0.01])
     Fmi2Slave.set_real(twin, mixed, [2.0, 3e-4, 0.01])
-    assert s._get_fmu_state()["tau_in"] == twin._get_fmu_state()["tau_in"] == 2.0
+    assert s._get_fmu_state()["inputs"] == twin._get_fmu_state()["inputs"] == [2.0]
     assert s.opt == twin.opt and s.par == twin.par and s.x0 == twin.x0
 
 
@@ -190,20 +203,20 @@ def test_controller_get_set_equal_pythonfmu(controller_slave, tmp_path):
     x = [0.01, 0.008, 0.03, 0.2, -0.1, 0.05]
     s.set_real(s._input_vrs, x)
     Fmi2Slave.set_real(twin, twin._input_vrs, x)
-    assert s.x == twin.x == x
+    assert s.inputs[:6] == twin.inputs[:6] == x
     theta_ref_vr = next(vr for vr, v in s.vars.items() if v.name == "theta_ref")
     mixed = [s._input_vrs[2], theta_ref_vr, s._input_vrs[0]]
     s.set_real(mixed, [0.5, 0.02, -0.5])
     Fmi2Slave.set_real(twin, mixed, [0.5, 0.02, -0.5])
-    assert (s.x, s.theta_ref) == (twin.x, twin.theta_ref)
+    assert s.inputs == twin.inputs  # the six states, then theta_ref
     s.exit_initialization_mode()
     assert s.do_step(0.0, 1e-3)
     for vr in _real_vrs(s):
         _same_get(s, [vr])
     for mix in (s._output_vrs, s._output_vrs[::-1], [s._output_vrs[1], theta_ref_vr], []):
         _same_get(s, list(mix))
-    assert s.get_boolean([s._in_region_vr]) == Fmi2Slave.get_boolean(s, [s._in_region_vr]) == [True]
-    bool_and_real = [s._in_region_vr, s._output_vrs[0]]
+    assert s.get_boolean([s._flag_vr]) == Fmi2Slave.get_boolean(s, [s._flag_vr]) == [True]
+    bool_and_real = [s._flag_vr, s._output_vrs[0]]
     with pytest.raises(TypeError) as ours:
         s.get_boolean(bool_and_real)
     with pytest.raises(TypeError) as theirs:
@@ -220,13 +233,13 @@ def test_controller_get_set_equal_pythonfmu(controller_slave, tmp_path):
 def test_controller_reports_the_first_non_finite_input(controller_slave):
     s = controller_slave
     s.exit_initialization_mode()
-    s.x[4] = math.inf
-    s.theta_ref = math.nan
+    s.inputs[4] = math.inf  # omega_gear
+    s.inputs[6] = math.nan  # theta_ref
     assert not s.do_step(0.0, 1e-3)
     assert "input omega_gear is inf" in s.log_queue[-1].msg
-    s.x[4] = 1e308  # finite inputs whose sum overflows are not refused
-    s.x[5] = 1e308
-    s.theta_ref = 0.0
+    # finite inputs whose sum overflows are not refused (angles and set-point together, so that the
+    # torque stays finite: an overflowing torque is an error of its own, test_slavebase.py)
+    s.inputs[:] = [1e308, 1e308, 1e308, 0.0, 0.0, 0.0, 1e308]
     logged = len(s.log_queue)
     assert s.do_step(1e-3, 1e-3)
     assert len(s.log_queue) == logged
