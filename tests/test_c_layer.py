@@ -15,13 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmi_calls import status_of
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
+from cosim.build import BuildError
 from cosim.build.native import LAYER_FILES, NATIVE_DIR, CModel, build_c_fmu, fmi_include_dir
-from cosim.build.pythonfmus import BuildError
 from cosim.master.fmu import FMUError
 
 FMI2_ERROR = 3
@@ -183,15 +184,6 @@ def initialized(s: FMU2Slave, k: float = 3.0) -> FMU2Slave:
     s.setReal([VR["k"]], [k])
     s.exitInitializationMode()
     return s
-
-
-def status_of(function, *args) -> int:
-    """The status an FMI call returns (fmpy raises FMICallException from discard on)."""
-    try:
-        function(*args)
-    except FMICallException as e:
-        return e.status
-    return 0
 
 
 # --------------------------------------------------------------------------- one model file is enough

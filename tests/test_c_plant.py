@@ -15,16 +15,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmi_calls import status_of
 from fmpy import read_model_description, simulate_fmu
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 from zoh import fmu_zoh, rough_torque, scipy_zoh
 
 from control_design.scenario import PAPER_X0
 from cosim.analysis.reference import simulate_sampled
+from cosim.build import BuildError
 from cosim.build.native import NATIVE_DIR, build_c_plant
-from cosim.build.pythonfmus import BuildError
 from cosim.master.fmu import Component, FMUError
 from plant_fmu import model
 from plant_fmu.model import STATE_NAMES, ArmParams
@@ -82,15 +82,6 @@ def both(component, plant_path, c_plant_path, values: dict, torques, h: float = 
 
 def angle_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a[:, :3] - b[:, :3]).max())
-
-
-def status_of(function, *args) -> int:
-    """The status an FMI call returns (fmpy raises FMICallException from discard on)."""
-    try:
-        function(*args)
-    except FMICallException as e:
-        return e.status
-    return 0
 
 
 def errors_logged(plant: Component, since: int = 0) -> list[str]:
