@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("fmu_common", "plant_fmu", "controller_fmu", "controller_lin", "control_design", "cosim")
+PACKAGES = ("atomicio", "fmu_common", "plant_fmu", "controller_fmu", "controller_lin", "control_design", "cosim")
 #: Other places whose code must not reach into a module's private names either.
 USERS = ("bench", "tests")
 
@@ -23,18 +23,19 @@ RUNTIME = {"fmu_common", "plant_fmu", "controller_fmu", "controller_lin"}
 #: What each part may import: project parts (a module path prefix) and third-party packages.
 #: The standard library is always allowed; a part may import itself.
 ALLOWED = {
+    "atomicio": (set(), set()),
     "fmu_common": ({"fmu_common"}, {"pythonfmu"}),
     "plant_fmu": ({"fmu_common"}, {"pythonfmu"}),
     "controller_fmu": ({"fmu_common", "plant_fmu"}, {"pythonfmu"}),
     "controller_lin": ({"fmu_common", "plant_fmu", "controller_fmu"}, {"pythonfmu"}),
-    "control_design": ({"plant_fmu", "controller_fmu"}, {"numpy", "scipy", "cvxpy"}),
-    "cosim.master": (set(), {"fmpy", "numpy", "libcosimpy"}),
-    "cosim.build": (RUNTIME, {"fmpy", "numpy", "pythonfmu"}),
-    "cosim.check": ({"cosim.master"}, {"fmpy", "numpy"}),
-    "cosim.analysis": ({"cosim.master", "control_design", "plant_fmu", "controller_fmu"},
+    "control_design": ({"atomicio", "plant_fmu", "controller_fmu"}, {"numpy", "scipy", "cvxpy"}),
+    "cosim.master": ({"atomicio"}, {"fmpy", "numpy", "libcosimpy"}),
+    "cosim.build": (RUNTIME | {"atomicio"}, {"fmpy", "numpy", "pythonfmu"}),
+    "cosim.check": ({"atomicio", "cosim.master"}, {"fmpy", "numpy"}),
+    "cosim.analysis": ({"atomicio", "cosim.master", "control_design", "plant_fmu", "controller_fmu"},
                        {"numpy", "scipy", "matplotlib"}),
-    "cosim.cli": (RUNTIME | {"control_design", "cosim.master", "cosim.build", "cosim.check", "cosim.analysis"},
-                  {"fmpy", "numpy"}),
+    "cosim.cli": (RUNTIME | {"atomicio", "control_design", "cosim.master", "cosim.build", "cosim.check",
+                             "cosim.analysis"}, {"fmpy", "numpy"}),
     "cosim": ({"cosim.cli"}, set()),  # cosim/__init__.py and __main__.py
 }
 

@@ -123,6 +123,8 @@ class Component:
         The FMU's model description, if already read (by default read, and validated, here).
     messages : MessageLog, optional
         The logger of the instance (by default a new one, messages unformatted).
+    workdir : str, optional
+        The folder to extract into (a new subfolder of it; default the system's temporary folder).
     errors_from_log : bool
         Treat an ERROR or FATAL message logged during a call as a failed call (the default: some
         FMUs, pythonfmu ones among them, can report an error only by logging it). The checker,
@@ -130,14 +132,15 @@ class Component:
     """
 
     def __init__(self, path: str | Path, instance_name: str, unzip_dir: str | None = None, md=None,
-                 messages: MessageLog | None = None, errors_from_log: bool = True):
+                 messages: MessageLog | None = None, errors_from_log: bool = True, workdir: str | None = None):
         self.path = Path(path)
         self.name = instance_name
         self.md = md if md is not None else read_model_description(str(self.path))
         if self.md.coSimulation is None:
             raise FMUError(f"{self.path.name} is not a co-simulation FMU")
         self._own_dir = unzip_dir is None
-        self.unzip_dir = unzip_dir or extract(str(self.path), tempfile.mkdtemp(prefix="cosim_"), include=_needed)
+        self.unzip_dir = unzip_dir or extract(str(self.path), tempfile.mkdtemp(prefix="cosim_", dir=workdir),
+                                              include=_needed)
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.messages = messages if messages is not None else MessageLog()
         self.log: list[LogMessage] = self.messages.messages

@@ -106,13 +106,14 @@ class _Unit:
 
 def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel", t0: float = 0.0,
         start_values: dict[str, dict] | None = None, schedule: Schedule | None = None,
-        progress=None, sink=None) -> Result:
+        progress=None, sink=None, workdir: str | None = None) -> Result:
     """Co-simulate ``system`` from t0 to t_end with communication step ``step`` (s).
 
     ``start_values`` (component → {variable: value}) are set in initialization mode after
     the system's own parameter bindings. ``progress(fraction)`` is called now and then;
     ``sink``, if given, gets ``header(columns)`` once and ``row(values)`` per row as they
-    are computed (so a crash of the process still leaves them on disk).
+    are computed (so a crash of the process still leaves them on disk). The FMUs are extracted
+    into subfolders of ``workdir`` (default: the system's temporary folder) and removed at the end.
     A non-OK status stops the run: ``Result.error`` holds the FMU's message and the rows
     computed so far are kept. Problems found before any step raise SystemError_.
     """
@@ -134,7 +135,7 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     wall = time.perf_counter()
     try:
         for name, path in system.components.items():
-            comp = Component(path, name)
+            comp = Component(path, name, workdir=workdir)
             units.append(_Unit(name, comp, system))
             comp.instantiate()
         by_name = {u.name: u for u in units}
