@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from atomicio.files import atomic_write_text
 from control_design.conditions import DesignOptions
 from control_design.errors import DesignError
 from control_design.tsmodel import Region, TSModel, build_ts_model
@@ -69,7 +70,8 @@ def design_to_dict(d: Design) -> dict:
 
 
 def save_design(d: Design, path: str | Path) -> None:
-    Path(path).write_text(json.dumps(design_to_dict(d), indent=2) + "\n")
+    """Write the design file atomically: a failure (a full disk, a signal) leaves an earlier file as it was."""
+    atomic_write_text(path, json.dumps(design_to_dict(d), indent=2) + "\n")
 
 
 def load_design(path: str | Path) -> Design:

@@ -23,7 +23,7 @@ from control_design.scenario import DEFAULT_SOLVER
 from control_design.tsmodel import TSModel
 from control_design.verify import verify_design
 
-__all__ = ["max_alpha", "solve_problem", "synthesize"]
+__all__ = ["max_alpha", "solve_problem", "solver_problem", "synthesize"]
 
 
 def _check_x0_in_region(ts: TSModel, options: DesignOptions) -> None:
@@ -33,6 +33,18 @@ def _check_x0_in_region(ts: TSModel, options: DesignOptions) -> None:
             f"the initial state is outside the operating region: |Δ| = {abs(x0[0] - x0[1]):.4g} rad "
             f"(bound {ts.region.delta_max:.4g}), |ωm| = {abs(x0[3]):.4g} rad/s (bound {ts.region.omega_max:.4g})"
         )
+
+
+#: Solvers of cvxpy that take the semidefinite constraints of the LMIs.
+SDP_SOLVERS = ("CLARABEL", "SCS", "CVXOPT", "MOSEK", "COPT")
+
+
+def solver_problem(name: str) -> str | None:
+    """Why ``name`` cannot solve the LMIs here (not an SDP solver, or not installed), or None."""
+    installed = [s for s in SDP_SOLVERS if s in cp.installed_solvers()]
+    if name.upper() not in installed:
+        return f"not an installed SDP solver (installed: {', '.join(installed)})"
+    return None
 
 
 def solve_problem(lp: LMIProblem, solver: str) -> tuple[str, float | None, float]:

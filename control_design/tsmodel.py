@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -154,12 +154,32 @@ def rule_labels(premises) -> tuple[str, ...]:
     )
 
 
+#: Plant parameter values the design handles (SI units): the LMIs are scaled for magnitudes from
+#: the arm's (1e-3 … 1e2); far outside, the solver grinds for minutes or the scaling overflows.
+DESIGN_RANGE = (1e-9, 1e6)
+
+
+def design_range_problem(p: ArmParams) -> str | None:
+    """Why the design cannot take these plant parameters (a value outside :data:`DESIGN_RANGE`,
+    zero allowed where the plant allows it), or None."""
+    lo, hi = DESIGN_RANGE
+    for name, value in asdict(p).items():
+        unit = model.PARAMETER_INFO[name][0]
+        if value != 0.0 and not lo <= value <= hi:
+            return (f"parameter {name} = {value!r} {unit} is outside the range the design handles "
+                    f"[{lo:g}, {hi:g}] (or 0 where the plant allows it)")
+    return None
+
+
 def build_ts_model(
     params: ArmParams | None = None, structure: str = DEFAULT_STRUCTURE, region: Region | None = None
 ) -> TSModel:
     """Sector-nonlinearity T–S model of the arm for ``structure`` over ``region``."""
     params = params or ArmParams()
     region = region or Region()
+    problem = design_range_problem(params)
+    if problem:
+        raise ValueError(problem)
     if structure not in pdc.STRUCTURES:
         raise ValueError(f"unknown T-S structure {structure!r}; known: {', '.join(pdc.STRUCTURES)}")
     premises = pdc.STRUCTURES[structure]

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from atomicio.files import atomic_path
 from cosim.analysis.scenarios import Scenario, figures
 
 #: Controllers compared, in table order: key -> label.
@@ -123,7 +124,8 @@ def plot_compare(results: dict, scs: list[Scenario], path: Path) -> Path:
         top.legend(fontsize=8)
     fig.suptitle("T-S PDC vs LQR (same plant FMU, Gauss-Seidel master)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return path
 

@@ -11,6 +11,8 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
+from atomicio.files import atomic_write_text
+
 _INDEXED = re.compile(r"^(\w+)\[(\d+)(?:,(\d+))?\]$")
 _ARRAY_TEXT = {
     "K": "gain of rule j on state i (i = 1..3 angles, 4..6 velocities)",
@@ -61,7 +63,7 @@ def refresh(doc: str | Path, fmu_dir: str | Path) -> None:
     text = doc.read_text()
     for name in ("ArmPlant", "TSPDCController"):
         text = replace_between_markers(text, name, interface_table(Path(fmu_dir) / f"{name}.fmu"))
-    doc.write_text(text)
+    atomic_write_text(doc, text)
 
 
 if __name__ == "__main__":  # python -m cosim.build.docgen docs/fmus.md fmus/

@@ -32,6 +32,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from atomicio.files import atomic_path
 from cosim.build import BuildError
 from cosim.build.pythonfmus import build_plant
 
@@ -388,7 +389,7 @@ def build_c_fmu(model: CModel, out_dir: str | Path, *, native_dir: str | Path | 
         ``out_dir/<identifier>.fmu`` holding modelDescription.xml,
         ``binaries/<platform>/<identifier><ext>`` and ``sources/``: CMakeLists.txt, the layer
         ``fmi2/``, ``<model folder>/model.c`` and the generated ``model_vars.h``, everything the
-        binary is built from. The FMU is written to a ``.part`` file and renamed when complete.
+        binary is built from. The FMU is written beside its target and renamed over it when complete (atomicio).
 
     Raises
     ------
@@ -428,16 +429,11 @@ def build_c_fmu(model: CModel, out_dir: str | Path, *, native_dir: str | Path | 
         md = c_model_description(md_twin, guid, tool, model_identifier=ident,
                                  source_files=(LAYER_SOURCE, f"{model.model_dir.name}/{MODEL_FILE}"))
         fmu = out / f"{ident}.fmu"
-        partial = fmu.with_suffix(".fmu.part")
-        try:
-            with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-                z.writestr("modelDescription.xml", md)
-                z.write(library, f"binaries/{fmpy.platform}/{library.name}")
-                for name in sorted(files):
-                    z.writestr(f"sources/{name}", files[name])
-            partial.replace(fmu)
-        finally:
-            partial.unlink(missing_ok=True)
+        with atomic_path(fmu) as partial, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("modelDescription.xml", md)
+            z.write(library, f"binaries/{fmpy.platform}/{library.name}")
+            for name in sorted(files):
+                z.writestr(f"sources/{name}", files[name])
     return fmu
 
 

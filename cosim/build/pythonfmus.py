@@ -24,6 +24,7 @@ import controller_fmu
 import controller_lin
 import fmu_common
 import plant_fmu
+from atomicio.files import atomic_path
 from controller_fmu.interface import controller_units, gain_name, gain_unit
 from cosim.build import BuildError
 from plant_fmu.interface import INTEGRATOR_PARAMETERS, UNIT_DEFINITIONS, plant_units
@@ -129,15 +130,20 @@ def finish_model_description(xml: bytes, units: dict[str, str], starts: dict[str
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _rewrite_model_description(fmu: Path, units: dict[str, str], starts: dict[str, float]) -> None:
-    with zipfile.ZipFile(fmu) as z:
+def _finish(built: Path, target: Path, units: dict[str, str], starts: dict[str, float]) -> Path:
+    """Write the FMU pythonfmu ``built`` to ``target`` with its modelDescription finished.
+
+    The new FMU replaces ``target`` in one rename (atomicio): a reader of the folder, or a
+    concurrent build, sees the old FMU or the new one, never half of one.
+    """
+    with zipfile.ZipFile(built) as z:
         entries = {info: z.read(info.filename) for info in z.infolist()}
-    with zipfile.ZipFile(fmu.with_suffix(".tmp"), "w", zipfile.ZIP_DEFLATED) as z:
+    with atomic_path(target) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for info, data in entries.items():
             if info.filename == "modelDescription.xml":
                 data = finish_model_description(data, units, starts)
             z.writestr(info.filename, data)
-    fmu.with_suffix(".tmp").replace(fmu)
+    return target
 
 
 def build_plant(out_dir: str | Path) -> Path:
@@ -146,11 +152,10 @@ def build_plant(out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="armplant_") as tmp:
         script = stage_runtime(Path(tmp), PLANT_DIR / "slave.py", "armplant_slave", "armplant_rt", PLANT_RUNTIME)
-        fmu = _pythonfmu_build(script, Path(tmp) / "armplant_rt", [], out / "ArmPlant.fmu")
-    defaults = asdict(ArmParams())
-    defaults.update({name: info[1] for name, info in INTEGRATOR_PARAMETERS.items()})
-    _rewrite_model_description(fmu, plant_units(), defaults)
-    return fmu
+        built = _pythonfmu_build(script, Path(tmp) / "armplant_rt", [], Path(tmp) / "ArmPlant.fmu")
+        defaults = asdict(ArmParams())
+        defaults.update({name: info[1] for name, info in INTEGRATOR_PARAMETERS.items()})
+        return _finish(built, out / "ArmPlant.fmu", plant_units(), defaults)
 
 
 def build_controller(design: dict, out_dir: str | Path) -> Path:
@@ -161,14 +166,14 @@ def build_controller(design: dict, out_dir: str | Path) -> Path:
         script = stage_runtime(Path(tmp), CONTROLLER_DIR / "slave.py", "tspdc_slave", "tspdc_rt", TSPDC_RUNTIME)
         design_file = Path(tmp) / CONTROLLER_DESIGN_FILE
         design_file.write_text(json.dumps(design, indent=1))
-        fmu = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], out / "TSPDCController.fmu")
-    starts = dict(design["params"])
-    for j, row in enumerate(design["gains"], start=1):
-        starts.update({gain_name(j, i): k for i, k in enumerate(row, start=1)})
-    for k, premise in enumerate(design["premises"], start=1):
-        starts[f"z_min[{k}]"], starts[f"z_max[{k}]"] = premise["z_min"], premise["z_max"]
-    _rewrite_model_description(fmu, controller_units(design["structure"], len(design["gains"])), starts)
-    return fmu
+        built = _pythonfmu_build(script, Path(tmp) / "tspdc_rt", [design_file], Path(tmp) / "TSPDCController.fmu")
+        starts = dict(design["params"])
+        for j, row in enumerate(design["gains"], start=1):
+            starts.update({gain_name(j, i): k for i, k in enumerate(row, start=1)})
+        for k, premise in enumerate(design["premises"], start=1):
+            starts[f"z_min[{k}]"], starts[f"z_max[{k}]"] = premise["z_min"], premise["z_max"]
+        units = controller_units(design["structure"], len(design["gains"]))
+        return _finish(built, out / "TSPDCController.fmu", units, starts)
 
 
 def runtime_sources(fmu: str | Path) -> dict[str, str]:
@@ -199,10 +204,9 @@ def build_linear_controller(K, out_dir: str | Path, info: dict | None = None) ->
         script = stage_runtime(Path(tmp), LIN_DIR / "slave.py", "linctl_slave", "linctl_rt", LINEAR_RUNTIME)
         gain_file = Path(tmp) / LINEAR_GAIN_FILE
         gain_file.write_text(json.dumps({"format": "linctl-gain/1", "K": gains, **(info or {})}, indent=1))
-        fmu = _pythonfmu_build(script, Path(tmp) / "linctl_rt", [gain_file], out / LINEAR_FMU_NAME)
-    starts = {gain_name(1, i): k for i, k in enumerate(gains, start=1)}
-    _rewrite_model_description(fmu, linear_units(), starts)
-    return fmu
+        built = _pythonfmu_build(script, Path(tmp) / "linctl_rt", [gain_file], Path(tmp) / LINEAR_FMU_NAME)
+        starts = {gain_name(1, i): k for i, k in enumerate(gains, start=1)}
+        return _finish(built, out / LINEAR_FMU_NAME, linear_units(), starts)
 
 
 def bundled_design(fmu: str | Path) -> dict | None:

@@ -29,7 +29,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from cosim.cli.design_args import add_design_arguments, design_from_args
+from cosim.cli import validate
+from cosim.cli.design_args import add_design_arguments, design_from_args, fmu_folder_lock
 from cosim.cli.errors import CLIError
 
 #: Largest input weight r tried when matching the T-S peak torque (10**R_MAX_LOG10).
@@ -59,10 +60,12 @@ def _controller_fmus(args, out: Path, say) -> tuple[Path, Path, dict | None]:
         if not plant.is_file():
             raise CLIError(f"--fmus {args.fmus}: no ArmPlant.fmu there")
     else:
-        plant = build_plant(fmu_dir)
+        with fmu_folder_lock(fmu_dir):
+            plant = build_plant(fmu_dir)
         say(f"wrote {plant}")
     if build_ts:
-        ts_fmu = build_controller(design_to_dict(design), fmu_dir)
+        with fmu_folder_lock(fmu_dir):
+            ts_fmu = build_controller(design_to_dict(design), fmu_dir)
         say(f"wrote {ts_fmu}")
     else:
         ts_fmu = Path(args.fmus) / "TSPDCController.fmu"
@@ -82,6 +85,7 @@ def cmd_compare(args) -> int:
 
     import numpy as np
 
+    from atomicio.files import atomic_write_text
     from control_design import lqr
     from controller_fmu.interface import gain_name
     from cosim.analysis.certificate import guarantee
@@ -92,16 +96,22 @@ def cmd_compare(args) -> int:
     from plant_fmu.model import ArmParams
 
     say = (lambda *a, **k: None) if args.quiet else print
-    if not (math.isfinite(args.step) and args.step > 0 and math.isfinite(args.t_end) and args.t_end > args.step):
-        raise CLIError(f"need --step > 0 and --t-end > --step, got {args.step!r}, {args.t_end!r}")
-    if not (math.isfinite(args.tau_max) and args.tau_max >= 0):
-        raise CLIError(f"--tau-max must be >= 0 N.m (0 = none), got {args.tau_max!r}")
-    if not (math.isfinite(args.max_wall) and args.max_wall > 0):
-        raise CLIError(f"--max-wall must be > 0 s, got {args.max_wall!r}")
+    validate.steps(args.step, args.t_end)
+    validate.number_in("--tau-max", args.tau_max, 0.0, validate.MU_RANGE[1], "N.m (0 = none)")
+    validate.number_in("--max-wall", args.max_wall, 0.0, 1e6, "s", open_lo=True)
+    if args.lqr_alpha is not None:
+        validate.number_in("--lqr-alpha", args.lqr_alpha, 0.0, validate.ALPHA_MAX, "1/s")
+    if args.lqr_r is not None:
+        validate.number_in("--lqr-r", args.lqr_r, 0.0, 1e12, "1/(N.m)^2", open_lo=True)
     steps = _floats(args.steps, "--steps") if args.steps.strip() else ()
+    for deg in steps:
+        validate.number_in("--steps entries", deg, -3600.0, 3600.0, "deg")
     q = _floats(args.lqr_q, "--lqr-q", 6) if args.lqr_q else lqr.DEFAULT_Q
-    if any(v < 0 for v in q):
-        raise CLIError(f"--lqr-q weights must be >= 0, got {args.lqr_q!r}")
+    for v in q:
+        validate.number_in("--lqr-q weights", v, 0.0, 1e12)
+    validate.writable_folder("--out", args.out)
+    if not args.design:
+        validate.design_options(args)
     scs = scenarios(steps)
     out = Path(args.out)
     try:
@@ -155,7 +165,7 @@ def cmd_compare(args) -> int:
                     fig["trajectory"] = trajectory(sc.name, key).name
                 entry["controllers"][key] = fig
             report["scenarios"].append(entry)
-        (out / "compare.json").write_text(json.dumps(json_safe(report), indent=2) + "\n")
+        atomic_write_text(out / "compare.json", json.dumps(json_safe(report), indent=2) + "\n")
         return report
 
     def trajectory(scenario: str, key: str) -> Path:
@@ -175,8 +185,6 @@ def cmd_compare(args) -> int:
     # -- the LQR: r matched to the T-S peak torque on the paper scenario (unsaturated) --------
     if args.lqr_r is not None:
         r, target, how = args.lqr_r, None, "given (--lqr-r)"
-        if not (math.isfinite(r) and r > 0):
-            raise CLIError(f"--lqr-r must be > 0, got {r!r}")
     else:
         paper = scs[0]
         if not tau_max:
@@ -215,7 +223,8 @@ def cmd_compare(args) -> int:
     if args.fmus and (Path(args.fmus) / LINEAR_FMU_NAME).is_file():
         lin_fmu = Path(args.fmus) / LINEAR_FMU_NAME
     else:
-        lin_fmu = build_linear_controller(K, out / "fmus", {k: lqr_info[k] for k in ("q", "r", "alpha")})
+        with fmu_folder_lock(out / "fmus"):
+            lin_fmu = build_linear_controller(K, out / "fmus", {k: lqr_info[k] for k in ("q", "r", "alpha")})
         say(f"wrote {lin_fmu}")
     say(f"LQR: Q = diag({', '.join(f'{v:g}' for v in q)}), r = {r:.4g}, alpha = {alpha:g} 1/s ({how})")
     say(f"     K = [{', '.join(f'{v:.5g}' for v in K)}]")

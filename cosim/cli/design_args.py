@@ -7,64 +7,35 @@ only when a design is actually solved.
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
 from control_design import scenario
 from controller_fmu.pdc import STRUCTURES
 from cosim.cli.errors import CLIError
-
-
-def load_params(path: str | None):
-    """Plant parameters from a JSON file of name: value (SI units) over the defaults."""
-    from plant_fmu.model import ArmParams
-
-    if path is None:
-        return ArmParams()
-    try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise CLIError(f"parameter file not found: {path}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CLIError(f"parameter file {path} is not valid JSON: {e}") from None
-    if not isinstance(data, dict):
-        raise CLIError(f"parameter file {path} must hold a JSON object of name: value")
-    try:
-        return ArmParams.from_dict(data)
-    except (TypeError, ValueError) as e:
-        raise CLIError(f"parameter file {path}: {e}") from None
-
-
-def parse_x0(text: str | None) -> tuple[float, ...]:
-    """``--x0`` as 6 numbers (rad, rad/s); the paper's x(0) when not given."""
-    if text is None:
-        return scenario.PAPER_X0
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise CLIError(f"--x0 must be 6 comma-separated numbers (rad, rad/s), got {text!r}") from None
-    if len(values) != 6:
-        raise CLIError(f"--x0 must have 6 entries, got {len(values)}")
-    return values
+from cosim.cli.validate import design_options as check_design_options
+from cosim.cli.validate import load_params, parse_x0
 
 
 def make_design(args, progress=print):
     """Solve and verify the design the parsed design options ask for; ``(design, seconds)``."""
     from control_design.conditions import DesignOptions
-    from control_design.synthesis import max_alpha, synthesize
+    from control_design.synthesis import max_alpha, solver_problem, synthesize
     from control_design.tsmodel import Region, build_ts_model
 
+    check_design_options(args)
     params = load_params(args.params)
     try:
         region = Region(args.delta_max, args.omega_max)
         options = DesignOptions(alpha=args.alpha, mu=None if args.mu == 0 else args.mu, x0=parse_x0(args.x0),
                                 relaxed=args.relaxed, pole_radius=args.pole_radius,
                                 contain_region=args.contain_region)
+        t = time.perf_counter()
+        ts = build_ts_model(params, args.structure, region)
     except ValueError as e:
         raise CLIError(str(e)) from None
-    t = time.perf_counter()
-    ts = build_ts_model(params, args.structure, region)
+    problem = solver_problem(args.solver)
+    if problem:
+        raise CLIError(f"--solver {args.solver}: {problem}")
     if args.max_alpha:
         def step(alpha, status, margin):
             progress(f"  alpha = {alpha:8.4f} 1/s: {'feasible' if margin and margin > 0 else 'infeasible'}")
@@ -113,3 +84,15 @@ def add_design_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--params", help="JSON file of plant parameters (name: value, SI units) overriding defaults")
     g.add_argument("--solver", default=scenario.DEFAULT_SOLVER,
                    help=f"cvxpy SDP solver (default {scenario.DEFAULT_SOLVER}; SCS for comparison)")
+
+
+#: How long a build waits for another one into the same folder before it gives up (s).
+BUILD_LOCK_WAIT_S = 300.0
+
+
+def fmu_folder_lock(folder):
+    """Hold the FMU folder while building into it: a concurrent build waits (up to
+    :data:`BUILD_LOCK_WAIT_S`), then is refused with one line (``atomicio.files.LockBusy``)."""
+    from atomicio.files import locked
+
+    return locked(folder, f"the FMU folder {folder}", wait_s=BUILD_LOCK_WAIT_S)

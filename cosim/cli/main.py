@@ -11,11 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 from control_design.scenario import PAPER_T_END
-from cosim.cli import compare, run
-from cosim.cli.design_args import add_design_arguments, design_from_args, make_design
+from cosim.cli import compare, run, validate
+from cosim.cli.design_args import add_design_arguments, design_from_args, fmu_folder_lock, make_design
 from cosim.cli.errors import EXIT_USAGE, CLIError
 
 
@@ -23,6 +22,7 @@ def cmd_design(args) -> int:
     """Solve, verify and write one design."""
     from control_design.design import save_design
 
+    validate.writable_file("--out", args.out)
     design, wall = make_design(args)
     try:
         save_design(design, args.out)
@@ -42,18 +42,20 @@ def cmd_design(args) -> int:
 
 def cmd_simulate(args) -> int:
     """Design (or load) and run the in-process reference simulation of the paper's scenario."""
+    from atomicio.files import atomic_write_text
     from control_design.design import save_design
     from cosim.analysis.metrics import paper_comparison, summarize
     from cosim.analysis.plots import plot_trajectory
     from cosim.analysis.reference import simulate_continuous
 
+    validate.number_in("--t-end", args.t_end, 0.0, validate.SIMULATE_T_END_MAX, "s", open_lo=True)
+    out = validate.writable_folder("--out", args.out)
     design = design_from_args(args)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     save_design(design, out / "design.json")
     tr = simulate_continuous(design, design.options.x0, t_end=args.t_end)
     summary = summarize(tr.t, tr.x[:, 2], tr.x[:, 5], tr.tau)
-    (out / "reference_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out / "reference_summary.json", json.dumps(summary, indent=2) + "\n")
     plot_trajectory(tr, out, title=f"{design.ts.structure}, {design.options.describe()}")
     print("\n".join(paper_comparison(summary)))
     print(f"wrote {out}/design.json, reference_summary.json and plots")
@@ -65,19 +67,20 @@ def cmd_build(args) -> int:
     from control_design.design import design_to_dict
     from cosim.build.pythonfmus import build_controller, build_plant
 
+    out = validate.writable_folder("--out", args.out)
     design = design_from_args(args)
-    out = Path(args.out)
     try:
-        plant = build_plant(out)
-        controller = build_controller(design_to_dict(design), out)
-    except OSError as e:
-        raise CLIError(f"cannot write the FMUs into {out}: {e}") from None
-    print(f"wrote {plant}")
-    print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
-    if args.c_plant:
-        from cosim.build.native import build_c_plant
+        with fmu_folder_lock(out):
+            plant = build_plant(out)
+            print(f"wrote {plant}")
+            controller = build_controller(design_to_dict(design), out)
+            print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
+            if args.c_plant:
+                from cosim.build.native import build_c_plant
 
-        print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
+                print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
+    except OSError as e:
+        raise CLIError(f"cannot write the FMUs into {out}: {e.strerror or e}") from None
     return 0
 
 
@@ -137,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from atomicio.files import LockBusy
     from control_design.errors import DesignError  # not control_design.synthesis: that imports cvxpy
     from cosim.build import BuildError
 
@@ -144,7 +148,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (CLIError, DesignError, BuildError) as e:
+    except (CLIError, DesignError, BuildError, LockBusy) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -14,7 +14,8 @@ import sys
 from pathlib import Path
 
 from control_design.scenario import PAPER_START, PAPER_STEP, PAPER_T_END
-from cosim.cli.design_args import add_design_arguments, design_from_args
+from cosim.cli import validate
+from cosim.cli.design_args import add_design_arguments, design_from_args, fmu_folder_lock
 from cosim.cli.errors import CLIError
 from cosim.master import ORDERINGS
 
@@ -59,11 +60,9 @@ def cmd_run(args) -> int:
     from cosim.master.system import SystemError_
 
     say = (lambda *a, **k: None) if args.quiet else print
-    if not (math.isfinite(args.step) and args.step > 0 and math.isfinite(args.t_end) and args.t_end > 0):
-        raise CLIError(f"need --step > 0 and --t-end > 0 (s), got {args.step:g} and {args.t_end:g}")
+    start, reference = check_request(args)
     system = assemble(args, say)
-    start = parse_sets(args.set)  # applied after the system's parameter bindings (the paper's scenario by default)
-    schedule = read_schedule(args.reference, system) if args.reference else None
+    schedule = schedule_for(system, args.reference, reference) if reference else None
     design = bundled_design(system.components["controller"]) if "controller" in system.components else None
     warnings = []
     if design is not None:
@@ -101,6 +100,22 @@ def cmd_run(args) -> int:
     return 0
 
 
+def check_request(args):
+    """Everything about the request that can be checked before a design or a build:
+    ``(start values, reference table or None)``; CLIError with one line otherwise."""
+    validate.steps(args.step, args.t_end)
+    validate.writable_folder("--out", args.out)
+    if args.no_build:
+        validate.readable_folder("--fmus", args.fmus)
+    elif not (args.plant and args.controller) and not args.system:
+        validate.writable_folder("--fmus", args.fmus)
+    start = parse_sets(args.set)  # applied after the system's parameter bindings (the paper's scenario by default)
+    reference = read_reference(args.reference) if args.reference else None
+    if not (args.design or args.controller or args.system or args.no_build):
+        validate.design_options(args)
+    return start, reference
+
+
 def parse_sets(items: list[str]) -> dict[str, dict[str, float]]:
     """``comp.var=value`` strings → {comp: {var: value}}; values are numbers or true/false."""
     out: dict[str, dict[str, float]] = {}
@@ -117,50 +132,75 @@ def parse_sets(items: list[str]) -> dict[str, dict[str, float]]:
                 value = float(text)
             except ValueError:
                 raise CLIError(f"--set {target}: {text!r} is not a number") from None
+            if not math.isfinite(value):
+                raise CLIError(f"--set {target}: {text!r} is not a finite number")
         out.setdefault(comp, {})[var] = value
     return out
 
 
-def read_schedule(path: str, system):
-    """A CSV of set-points: a ``time`` column (s) and one column per input (``theta_ref`` or
-    ``controller.theta_ref``); each row holds from its time until the next (a :class:`Schedule`)."""
-    from fmpy import read_model_description
+def read_reference(path: str) -> tuple[list[str], list[float], list[tuple[float, ...]]]:
+    """A CSV of set-points, read and checked before anything is built: ``(columns, times, rows)``.
 
-    from cosim.master.loop import Schedule
-
+    A ``time`` column (s) first, then one column per input (``theta_ref`` or
+    ``controller.theta_ref``); each row holds from its time until the next. UTF-8 (a byte-order
+    mark is allowed), ``#`` comment lines skipped.
+    """
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
     except OSError as e:
         raise CLIError(f"cannot read reference file {path}: {e.strerror or e}") from None
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise CLIError(f"reference file {path} is not a UTF-8 CSV file: {e}") from None
     if len(rows) < 2 or rows[0][0].strip() != "time":
         raise CLIError(f"reference file {path}: first column must be 'time' with at least one data row")
-    inputs = {name: {v.name for v in read_model_description(str(p)).modelVariables if v.causality == "input"}
-              for name, p in system.components.items()}
-    targets = []
-    for col in (c.strip() for c in rows[0][1:]):
-        if "." in col:
-            targets.append(col)
-            continue
-        owners = [n for n, names in inputs.items() if col in names]
-        if len(owners) != 1:
-            raise CLIError(f"reference file {path}: column {col!r} is an input of {len(owners)} components; "
-                           f"write it as COMPONENT.{col}")
-        targets.append(f"{owners[0]}.{col}")
-    times, values = [], []
+    columns = [c.strip() for c in rows[0][1:]]
+    if not columns or len(set(columns)) != len(columns) or not all(columns):
+        raise CLIError(f"reference file {path}: need one or more distinct input columns after 'time'")
+    times: list[float] = []
+    values: list[tuple[float, ...]] = []
     for k, r in enumerate(rows[1:], start=2):
         try:
             nums = [float(v) for v in r]
         except ValueError:
             raise CLIError(f"reference file {path}, line {k}: not a number in {r}") from None
-        if len(nums) != len(targets) + 1 or not all(math.isfinite(v) for v in nums):
-            raise CLIError(f"reference file {path}, line {k}: need {len(targets) + 1} finite numbers")
-        if not times and nums[0] > 0.0:
+        if len(nums) != len(columns) + 1 or not all(math.isfinite(v) for v in nums):
+            raise CLIError(f"reference file {path}, line {k}: need {len(columns) + 1} finite numbers")
+        if not times and nums[0] != 0.0:
             raise CLIError(f"reference file {path}, line {k}: the first row must be at time 0")
         if times and nums[0] <= times[-1]:
             raise CLIError(f"reference file {path}, line {k}: times must increase")
         times.append(nums[0])
         values.append(tuple(nums[1:]))
+    return columns, times, values
+
+
+def schedule_for(system, path: str, reference) -> object:
+    """The :class:`~cosim.master.loop.Schedule` of a :func:`read_reference` table for ``system``:
+    each column names an input that no connection feeds (``COMPONENT.`` may be left out when one
+    component has it)."""
+    from fmpy import read_model_description
+
+    from cosim.master.loop import Schedule
+
+    columns, times, values = reference
+    fed = {(c.end_element, c.end_connector) for c in system.connections}
+    inputs = {name: {v.name for v in read_model_description(str(p)).modelVariables if v.causality == "input"}
+              for name, p in system.components.items()}
+    targets = []
+    for col in columns:
+        if "." in col:
+            comp, var = col.split(".", 1)
+            owners = [comp] if var in inputs.get(comp, ()) else []
+        else:
+            var = col
+            owners = [n for n, names in inputs.items() if col in names]
+        if len(owners) != 1:
+            raise CLIError(f"reference file {path}: column {col!r} is not an input of exactly one component "
+                           f"(it is one of {len(owners)}); write it as COMPONENT.INPUT")
+        if (owners[0], var) in fed:
+            raise CLIError(f"reference file {path}: column {col!r} is an input fed by a connection")
+        targets.append(f"{owners[0]}.{var}")
     return Schedule(tuple(times), tuple(targets), tuple(values))
 
 
@@ -211,11 +251,12 @@ def _build_defaults(args, fmus: Path, need_plant: bool, need_controller: bool, s
     from control_design.design import design_to_dict
     from cosim.build.pythonfmus import build_controller, build_plant
 
-    if need_controller:
-        design = design_from_args(args, say)
-        say(f"wrote {build_controller(design_to_dict(design), fmus)}")
-    if need_plant:
-        say(f"wrote {build_plant(fmus)}")
+    design = design_from_args(args, say) if need_controller else None
+    with fmu_folder_lock(fmus):
+        if design is not None:
+            say(f"wrote {build_controller(design_to_dict(design), fmus)}")
+        if need_plant:
+            say(f"wrote {build_plant(fmus)}")
 
 
 class Progress:

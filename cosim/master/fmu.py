@@ -265,9 +265,10 @@ class Component:
         """Set variables by name; the FMI type comes from the modelDescription."""
         by_type: dict[str, tuple[list, list]] = {}
         for name, value in values.items():
-            vrs, vals = by_type.setdefault(self.variables[name].type if name in self.variables else "?", ([], []))
+            typ = self.variables[name].type if name in self.variables else "?"
+            vrs, vals = by_type.setdefault(typ, ([], []))
             vrs.append(self.vr(name))
-            vals.append(value)
+            vals.append(_as_type(self.name, name, typ, value))
         for typ, (vrs, vals) in by_type.items():
             setter = {"Real": self.slave.setReal, "Integer": self.slave.setInteger,
                       "Boolean": self.slave.setBoolean, "String": self.slave.setString}[typ]
@@ -307,6 +308,21 @@ class Component:
             self._instantiated = False
             if self._own_dir:
                 shutil.rmtree(self.unzip_dir, ignore_errors=True)
+
+
+def _as_type(instance: str, name: str, typ: str, value):
+    """``value`` (a number, or True/False) as the FMI type of the variable; FMUError if it is not one."""
+    if typ == "Integer":
+        if isinstance(value, float) and not value.is_integer() or not -2**31 <= value < 2**31:
+            raise FMUError(f"{instance}: {name} is an Integer variable, got {value!r}")
+        return int(value)
+    if typ == "Boolean":
+        if value not in (0, 1):
+            raise FMUError(f"{instance}: {name} is a Boolean variable (true/false, 1/0), got {value!r}")
+        return bool(value)
+    if typ == "Real":
+        return float(value)
+    return value
 
 
 def release_pythonfmu_state(dll: ctypes.CDLL) -> None:
