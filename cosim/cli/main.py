@@ -91,9 +91,16 @@ def cmd_check(args) -> int:
     return check(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m cosim",
+class Parser(argparse.ArgumentParser):
+    """argparse with the command line's own error form: one ``error:`` line (and exit status 2)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"error: {message} (see '{self.prog} --help')\n")
+
+
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    parser = Parser(
+        prog=prog or "python -m cosim",
         description="T-S fuzzy PDC control of a flexible-joint arm: LMI design, FMI 2.0 FMUs, co-simulation.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
