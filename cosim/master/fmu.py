@@ -15,8 +15,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from fmpy import extract, read_model_description
-from fmpy import platform as _platform
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -30,6 +29,8 @@ from fmpy.fmi2 import (
 from fmpy.fmi2 import calloc as _calloc
 from fmpy.fmi2 import free as _free
 
+from cosim.master.archive import ArchiveError, extract_fmu
+
 #: fmi2Status names by value: fmi2OK … fmi2Pending.
 STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
 _WARNING = 1  # fmi2Warning: a status above it is a failed call (as fmpy raises FMICallException)
@@ -38,11 +39,6 @@ _WARNING = 1  # fmi2Warning: a status above it is a failed call (as fmpy raises 
 def status_name(status: int) -> str:
     """The name of an fmi2Status value, e.g. ``"DISCARD"`` for 2; the number itself when unknown."""
     return STATUS[status] if 0 <= status < len(STATUS) else str(status)
-
-
-def _needed(name: str) -> bool:
-    """Whether an archive member is extracted: everything but the binaries of other platforms."""
-    return not name.startswith("binaries/") or name.startswith(f"binaries/{_platform}/")
 
 
 class FMUError(Exception):
@@ -114,11 +110,15 @@ class Component:
     Parameters
     ----------
     path : str or Path
-        The .fmu file (extracted to a temporary folder, removed by :meth:`free`).
+        The .fmu file. It is extracted (by :func:`cosim.master.archive.extract_fmu`: nothing is
+        written unless the archive passes every rule of that module, and other platforms' binaries
+        are left out) to a temporary folder that :meth:`free` removes; an FMU breaking a rule
+        raises :class:`FMUError` naming it.
     instance_name : str
         Name of the instance (shown in its log messages).
     unzip_dir : str, optional
-        An extraction of ``path`` to use (and leave in place); by default it is extracted anew.
+        An extraction of ``path`` to use (and leave in place), made by the caller with
+        :func:`~cosim.master.archive.extract_fmu`; by default it is extracted anew.
     md : fmpy ModelDescription, optional
         The FMU's model description, if already read (by default read, and validated, here).
     messages : MessageLog, optional
@@ -135,12 +135,23 @@ class Component:
                  messages: MessageLog | None = None, errors_from_log: bool = True, workdir: str | None = None):
         self.path = Path(path)
         self.name = instance_name
-        self.md = md if md is not None else read_model_description(str(self.path))
-        if self.md.coSimulation is None:
-            raise FMUError(f"{self.path.name} is not a co-simulation FMU")
         self._own_dir = unzip_dir is None
-        self.unzip_dir = unzip_dir or extract(str(self.path), tempfile.mkdtemp(prefix="cosim_", dir=workdir),
-                                              include=_needed)
+        if unzip_dir is None:
+            target = tempfile.mkdtemp(prefix="cosim_", dir=workdir)
+            try:
+                unzip_dir = str(extract_fmu(self.path, target))
+            except ArchiveError as e:
+                shutil.rmtree(target, ignore_errors=True)
+                raise FMUError(f"{instance_name}: cannot open {e}") from None
+        self.unzip_dir = unzip_dir
+        try:
+            self.md = md if md is not None else read_model_description(str(self.path))
+            if self.md.coSimulation is None:
+                raise FMUError(f"{self.path.name} is not a co-simulation FMU")
+        except BaseException:
+            if self._own_dir:
+                shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            raise
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.messages = messages if messages is not None else MessageLog()
         self.log: list[LogMessage] = self.messages.messages
