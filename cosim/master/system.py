@@ -1,8 +1,10 @@
 """System description of a co-simulation: components, connections, parameters.
 
 Read from and written to SSP 1.0 ``SystemStructure.ssd`` files (fmpy's reader, with
-schema validation), and checked against the components' modelDescriptions before
-any FMU is instantiated.
+schema validation), and checked before any FMU is instantiated: each component's archive
+against the rules of :mod:`cosim.master.archive`, the connections and parameters against
+the components' modelDescriptions (:func:`check_system`), and a system connected by name
+against the connections the plant-controller loop needs (:func:`missing_connections`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
+
+from cosim.master.archive import inspect
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -59,15 +63,6 @@ def describe_fmu(path: Path):
         return None, f"{path}: cannot read modelDescription.xml ({e})"
 
 
-def _fmu_problems(name: str, path: Path, md) -> list[str]:
-    problems = []
-    if md.fmiVersion != "2.0":
-        problems.append(f"{name} ({path.name}): FMI version {md.fmiVersion}, need 2.0")
-    if md.coSimulation is None:
-        problems.append(f"{name} ({path.name}): not a co-simulation FMU")
-    return problems
-
-
 def connect_by_name(components: dict[str, Path]) -> tuple[Connection, ...]:
     """Every output of one component feeding the same-named input of another (docs/model.md §4)."""
     mds = {name: describe_fmu(path)[0] for name, path in components.items()}
@@ -82,17 +77,48 @@ def connect_by_name(components: dict[str, Path]) -> tuple[Connection, ...]:
     return tuple(conns)
 
 
+#: The six states the plant feeds the controller (docs/model.md §4), in the plant's order.
+ARM_STATES = ("theta_motor", "theta_gear", "theta_arm", "omega_motor", "omega_gear", "omega_arm")
+#: The connections of the plant-controller loop (docs/model.md §4): the torque from the
+#: controller to the plant and the six states back.
+ARM_LOOP = (Connection("controller", "tau_in", "plant", "tau_in"),
+            *(Connection("plant", s, "controller", s) for s in ARM_STATES))
+
+
+def missing_connections(system: System, required: tuple[Connection, ...] = ARM_LOOP) -> list[Connection]:
+    """The connections of ``required`` (by default the plant-controller loop) that ``system`` lacks, in order.
+
+    A system connected by name (:func:`connect_by_name`) whose FMUs use other names, or have the
+    roles swapped, comes out with some loop connections missing and would otherwise run open.
+    """
+    have = set(system.connections)
+    return [c for c in required if c not in have]
+
+
+def loop_problem(system: System, required: tuple[Connection, ...] = ARM_LOOP) -> str | None:
+    """One line saying which connections of ``required`` are missing from ``system``, or None."""
+    missing = missing_connections(system, required)
+    if not missing:
+        return None
+    return f"the loop needs {', '.join(map(str, missing))}; these are missing (docs/model.md §4)"
+
+
 def check_system(system: System) -> list[str]:
-    """Everything that would make the run fail, as one message per problem (empty: runnable)."""
+    """Everything that would make the run fail, as one message per problem (empty: runnable).
+
+    Each component's FMU is inspected first (:func:`cosim.master.archive.inspect`: a safe,
+    sound FMI 2.0 co-simulation archive with this platform's binary), extracting nothing; an FMU
+    with a problem there is reported as ``<component>: <path>: <rule broken>`` and its variables
+    are not looked at.
+    """
     problems: list[str] = []
     variables = {}
     for name, path in system.components.items():
-        md, problem = describe_fmu(path)
-        if problem:
-            problems.append(f"{name}: {problem}")
+        inspection = inspect(path)
+        if inspection.problems:
+            problems += [f"{name}: {message}" for message in inspection.messages()]
             continue
-        problems += _fmu_problems(name, path, md)
-        variables[name] = {v.name: v for v in md.modelVariables}
+        variables[name] = {v.name: v for v in inspection.md.modelVariables}
     for c in system.connections:
         ends = ((c.start_element, c.start_connector, "output"), (c.end_element, c.end_connector, "input"))
         found = []
