@@ -14,17 +14,13 @@ failures (a slave raising, an FMI call returning a non-OK status) are FAIL rows 
 from __future__ import annotations
 
 import os
-import re
 import struct
 import tempfile
-import zipfile
-import zlib
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from xml.etree import ElementTree
 
 import fmpy
 import numpy as np
@@ -39,6 +35,7 @@ from fmpy.fmi2 import (
 from fmpy.model_description import ModelDescription
 from fmpy.validation import validate_fmu
 
+from cosim.master import archive
 from cosim.master.fmu import Component, MessageLog, status_name
 
 PASS = "PASS"
@@ -53,8 +50,6 @@ LIFECYCLE_STEPS = 3
 STATE_STEPS = 5
 #: Longest simulated time of the short run (s): enough to exercise stepping, cheap for any FMU.
 SHORT_RUN_MAX_TIME = 0.1
-#: Refuse archives that would unpack to more than this (bytes): a zip bomb would fill the disk.
-MAX_UNCOMPRESSED_BYTES = 2 * 1024**3
 #: Names listed in one detail line before "and N more".
 MAX_LISTED = 5
 
@@ -94,6 +89,7 @@ class _Context:
     path: Path
     workdir: Path
     md: ModelDescription | None = None
+    inspection: archive.Inspection | None = None
     names: list[str] = field(default_factory=list)
     _unzipped: dict[str, Path] = field(default_factory=dict)
 
@@ -101,11 +97,11 @@ class _Context:
         """Extract the FMU once per ``purpose``; only reached after the zip check passed.
 
         Separate copies give each run its own binary path, so the dynamic loader
-        hands out a fresh library instead of reusing one an earlier run loaded.
+        hands out a fresh library instead of reusing one an earlier run loaded. The
+        extraction is the master's (the same rules again, this platform's binaries only).
         """
         if purpose not in self._unzipped:
-            target = self.workdir / purpose
-            self._unzipped[purpose] = Path(fmpy.extract(str(self.path), unzipdir=str(target)))
+            self._unzipped[purpose] = archive.extract_fmu(self.path, self.workdir / purpose)
         return self._unzipped[purpose]
 
 
@@ -125,30 +121,6 @@ def _listing(items: Sequence[str]) -> str:
     shown = ", ".join(items[:MAX_LISTED])
     more = len(items) - MAX_LISTED
     return shown + (f" and {more} more" if more > 0 else "")
-
-
-def _unsafe_reason(name: str) -> str | None:
-    """Why a zip member name could escape the extraction directory, or None if it is safe.
-
-    Parameters
-    ----------
-    name : str
-        The member name exactly as stored in the archive (``ZipInfo.orig_filename``).
-    """
-    if not name:
-        return "empty name"
-    if "\x00" in name:
-        return "NUL byte"
-    # Windows treats a backslash as a separator, so "..\\x" climbs there even if not here.
-    if "\\" in name:
-        return "backslash"
-    if name.startswith("/"):
-        return "absolute path"
-    if re.match(r"[A-Za-z]:", name) or ":" in name:
-        return "drive letter or colon"
-    if ".." in name.split("/"):
-        return "'..' component"
-    return None
 
 
 def _float_or(text: Any, default: float | None) -> float | None:
@@ -270,64 +242,27 @@ def _first_difference(names: Sequence[str], a: Sequence[float], b: Sequence[floa
 
 
 def _check_zip(ctx: _Context) -> Outcome:
-    """The file exists, is a sound zip archive and no member path can escape on extraction."""
-    path = ctx.path
-    if not path.exists():
-        return FAIL, f"no such file: {path}"
-    if not path.is_file():
-        return FAIL, f"not a file: {path}"
-    if not zipfile.is_zipfile(path):
-        return FAIL, "not a zip archive (corrupt, truncated or another format)"
-    try:
-        with zipfile.ZipFile(path) as zf:
-            infos = zf.infolist()
-            # Decided on the stored names, before anything is extracted.
-            unsafe = [f"{i.orig_filename!r} ({why})" for i in infos
-                      if (why := _unsafe_reason(i.orig_filename))]
-            if unsafe:
-                return FAIL, f"unsafe member path{'s' if len(unsafe) > 1 else ''}: {_listing(unsafe)}"
-            size = sum(i.file_size for i in infos)
-            if size > MAX_UNCOMPRESSED_BYTES:
-                limit = MAX_UNCOMPRESSED_BYTES / 1024**3
-                return FAIL, f"would unpack to {size / 1024**3:.1f} GiB (limit {limit:g} GiB)"
-            bad = zf.testzip()
-            ctx.names = zf.namelist()
-    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError) as e:
-        return FAIL, f"corrupt zip archive: {e}"
-    if bad is not None:
-        return FAIL, f"corrupt member {bad!r} (CRC mismatch)"
-    return PASS, f"{_plural(len(infos), 'member')}, all paths safe, CRCs OK"
+    """The archive rules of :mod:`cosim.master.archive`: a zip file, safe to unpack, every CRC right.
+
+    Decided on the central directory before anything is read (names, links, sizes, ratios), then
+    on each member read once in memory; nothing is extracted. The later rows use what was found.
+    """
+    ctx.inspection = inspection = archive.inspect(ctx.path)
+    if inspection.archive:
+        # The file rules name the path: the table's heading may show it otherwise.
+        return FAIL, "\n".join(f"{p.text}: {ctx.path}" if p.rule == "file" else p.text for p in inspection.archive)
+    ctx.names = [i.filename for i in inspection.infos]
+    unpacked = inspection.unpacked_bytes / 1024**2
+    return PASS, f"{_plural(len(ctx.names), 'member')} ({unpacked:.1f} MiB unpacked), all paths safe, CRCs OK"
 
 
 def _check_model_description(ctx: _Context) -> Outcome:
-    """modelDescription.xml is present, parses, says FMI 2.0 and declares CoSimulation."""
-    if "modelDescription.xml" not in ctx.names:
-        return FAIL, "no modelDescription.xml at the top of the archive"
-    with zipfile.ZipFile(ctx.path) as zf:
-        xml = zf.read("modelDescription.xml")
-    # Read the version ourselves first: fmpy's reader may choke on an FMI 1.0 or 3.0
-    # file in ways that would hide the one thing worth saying, the version.
-    try:
-        root = ElementTree.fromstring(xml)
-    except ElementTree.ParseError as e:
-        return FAIL, f"modelDescription.xml does not parse: {e}"
-    if root.tag != "fmiModelDescription":
-        return FAIL, f"root element is <{root.tag}>, not <fmiModelDescription>"
-    version = root.get("fmiVersion")
-    if version is None:
-        return FAIL, "no fmiVersion attribute"
-    if version != "2.0":
-        return FAIL, f"FMI version {version} is not supported (need 2.0)"
-    try:
-        # An open file, not the name: fmpy would parse a zip named "*.xml" as bare XML.
-        with ctx.path.open("rb") as f:
-            md = fmpy.read_model_description(f, validate=False)
-    except Exception as e:  # broad on purpose: fmpy raises bare Exception and KeyError alike
-        return FAIL, f"fmpy cannot read modelDescription.xml: {type(e).__name__}: {e}"
-    if md.coSimulation is None:
-        kind = "Model Exchange only" if md.modelExchange is not None else "no CoSimulation element"
-        return FAIL, f"not a co-simulation FMU ({kind})"
-    ctx.md = md
+    """modelDescription.xml is present, parses, says FMI 2.0, has a guid and a CoSimulation
+    element with a modelIdentifier (:mod:`cosim.master.archive`'s rules); fmpy reads it."""
+    problems = ctx.inspection.description
+    if problems:
+        return FAIL, "\n".join(p.text for p in problems)
+    md = ctx.md = ctx.inspection.md
     return PASS, f"{md.modelName}: FMI 2.0 co-simulation, {_plural(len(md.modelVariables), 'variable')}"
 
 
@@ -381,16 +316,10 @@ def _check_units(ctx: _Context) -> Outcome:
 
 def _check_binary(ctx: _Context) -> Outcome:
     """The archive holds ``binaries/<platform>/<modelIdentifier><ext>`` for this machine."""
-    identifier = ctx.md.coSimulation.modelIdentifier
-    if not identifier:
-        return FAIL, "CoSimulation has no modelIdentifier"
-    wanted = f"binaries/{fmpy.platform}/{identifier}{fmpy.sharedLibraryExtension}"
-    if wanted in ctx.names:
-        return PASS, wanted
-    platforms = sorted({n.split("/")[1] for n in ctx.names
-                        if n.startswith("binaries/") and n.count("/") >= 2})
-    have = f"binaries for {_listing(platforms)}" if platforms else "no binaries at all"
-    return FAIL, f"no {wanted} ({have})"
+    problems = ctx.inspection.binary
+    if problems:
+        return FAIL, "\n".join(p.text for p in problems)
+    return PASS, archive.binary_member(ctx.inspection.model_identifier)
 
 
 def _check_lifecycle(ctx: _Context) -> Outcome:
