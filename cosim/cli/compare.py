@@ -88,7 +88,7 @@ def cmd_compare(args) -> int:
     from cosim.analysis.report import CONTROLLERS, TIE, format_table, json_safe, plot_compare
     from cosim.analysis.scenarios import DIVERGED_ANGLE, DIVERGED_SPEED, figures, run_scenario, scenarios
     from cosim.build.pythonfmus import LINEAR_FMU_NAME, build_linear_controller
-    from cosim.master.system import System, connect_by_name
+    from cosim.master.system import System, check_system, connect_by_name, loop_problem
     from plant_fmu.model import ArmParams
 
     say = (lambda *a, **k: None) if args.quiet else print
@@ -116,8 +116,18 @@ def cmd_compare(args) -> int:
     tau_max = {"tau_max": args.tau_max} if args.tau_max > 0 else {}
 
     def loop(controller: Path) -> System:
+        """The pair connected by name; refused (one error line) for an unsafe or unusable FMU, or
+        when the names leave a connection of the loop out."""
         comps = {"controller": controller, "plant": plant}
-        return System(comps, connect_by_name(comps))
+        problems = check_system(System(comps, ()))  # the FMUs themselves, before their variables are read
+        system = System(comps, connect_by_name(comps)) if not problems else None
+        problems = problems or check_system(system)
+        if problems:
+            raise CLIError("cannot run this system: " + "; ".join(problems))
+        open_loop = loop_problem(system)
+        if open_loop:
+            raise CLIError(f"plant {plant} with controller {controller}: {open_loop}")
+        return system
 
     results: dict[str, dict] = {sc.name: {} for sc in scs}
     notes: list[str] = []

@@ -175,8 +175,28 @@ def has_variable(path: Path | None, name: str) -> bool:
 
 
 def assemble(args, say=print):
-    """The :class:`System` to run: --system, or the default pair (built if needed), with replacements."""
-    from cosim.master.system import System, SystemError_, connect_by_name, read_system, write_ssd
+    """The :class:`System` to run: --system, or the default pair (built if needed), with replacements.
+
+    Refused here (CLIError, before any FMU is extracted, loaded or read for its design) when an FMU
+    breaks a rule of :func:`cosim.master.system.check_system` (:mod:`cosim.master.archive`'s among
+    them), or when a pair connected by name lacks a connection of the plant-controller loop.
+    """
+    from cosim.master.system import (
+        System,
+        SystemError_,
+        check_system,
+        connect_by_name,
+        loop_problem,
+        read_system,
+        write_ssd,
+    )
+
+    def refuse(problems: list[str]) -> None:
+        """One ``error:`` line for one problem; a heading and one indented line each for several."""
+        if len(problems) == 1:
+            raise CLIError(f"cannot run this system: {problems[0]}")
+        if problems:
+            raise CLIError("cannot run this system:\n  " + "\n  ".join(problems))
 
     fmus = Path(args.fmus)
     if args.system:
@@ -190,9 +210,15 @@ def assemble(args, say=print):
         if not args.no_build and (not args.plant or not args.controller):
             _build_defaults(args, fmus, need_plant=not args.plant, need_controller=not args.controller, say=say)
         components = {"controller": controller, "plant": plant}
+        refuse(check_system(System(components, ())))  # the FMUs themselves, before their variables are read
         # the paper's scenario, as a parameter binding so that the SSD written below reproduces it
         start = PAPER_START if has_variable(plant, "theta_arm_0") else {}
         system = System(components, connect_by_name(components), {c: dict(v) for c, v in start.items()})
+        refuse(check_system(system))
+        open_loop = loop_problem(system)  # connected by name: other names would leave the loop open
+        if open_loop:
+            given = [f"--{role} {p}" for role, p in (("plant", args.plant), ("controller", args.controller)) if p]
+            raise CLIError(f"{' with '.join(given) or f'the FMUs in {fmus}'}: {open_loop}")
         if not args.plant and not args.controller:
             ssd = write_ssd(system, fmus / "SystemStructure.ssd")
             say(f"wrote {ssd}")
@@ -204,7 +230,9 @@ def assemble(args, say=print):
                 raise CLIError(f"--{role}: the system has no component named {role!r} "
                                f"(it has {', '.join(replaced)})")
             replaced[role] = Path(path)
-    return System(replaced, system.connections, system.parameters, system.name)
+    system = System(replaced, system.connections, system.parameters, system.name)
+    refuse(check_system(system))  # an SSD keeps its own connections, judged as they are
+    return system
 
 
 def _build_defaults(args, fmus: Path, need_plant: bool, need_controller: bool, say) -> None:
