@@ -249,7 +249,7 @@ def _check_zip(ctx: _Context) -> Outcome:
     """
     ctx.inspection = inspection = archive.inspect(ctx.path)
     if inspection.archive:
-        # The file rules name the path: the table's heading may show it otherwise.
+        # A file problem (missing, a folder) says which path, as this row always has.
         return FAIL, "\n".join(f"{p.text}: {ctx.path}" if p.rule == "file" else p.text for p in inspection.archive)
     ctx.names = [i.filename for i in inspection.infos]
     unpacked = inspection.unpacked_bytes / 1024**2

@@ -17,7 +17,7 @@ from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
 
-from cosim.master.archive import inspect
+from cosim.master import archive
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -114,7 +114,7 @@ def check_system(system: System) -> list[str]:
     problems: list[str] = []
     variables = {}
     for name, path in system.components.items():
-        inspection = inspect(path)
+        inspection = archive.inspect(path)
         if inspection.problems:
             problems += [f"{name}: {message}" for message in inspection.messages()]
             continue
