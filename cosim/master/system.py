@@ -9,6 +9,7 @@ against the connections the plant-controller loop needs (:func:`missing_connecti
 
 from __future__ import annotations
 
+import math
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
@@ -17,6 +18,7 @@ from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
 
+from atomicio.files import atomic_path
 from cosim.master import archive
 
 NS = {
@@ -197,7 +199,8 @@ def write_ssd(system: System, path: str | Path) -> Path:
                       endElement=c.end_element, endConnector=c.end_connector)
     ET.indent(root)
     path.parent.mkdir(parents=True, exist_ok=True)
-    ET.ElementTree(root).write(path, encoding="UTF-8", xml_declaration=True)
+    with atomic_path(path) as tmp:
+        ET.ElementTree(root).write(tmp, encoding="UTF-8", xml_declaration=True)
     return path
 
 
@@ -233,7 +236,14 @@ def read_system(path: str | Path) -> System:
         for binding in el.parameterBindings:
             for pset in binding.parameterValues:
                 for p in pset.parameters:
-                    parameters.setdefault(el.name, {})[p.name] = float(p.value)
+                    try:
+                        value = float(p.value)
+                    except (TypeError, ValueError):
+                        raise SystemError_(f"{path}: parameter {el.name}.{p.name} has the value {p.value!r}, "
+                                           f"not a number") from None
+                    if not math.isfinite(value):
+                        raise SystemError_(f"{path}: parameter {el.name}.{p.name} = {p.value!r} is not finite")
+                    parameters.setdefault(el.name, {})[p.name] = value
     conns = tuple(Connection(c.startElement, c.startConnector, c.endElement, c.endConnector)
                   for c in ssd.system.connections)
     return System(components, conns, parameters, ssd.system.name or "system")
