@@ -52,6 +52,16 @@ class Result:
     warnings: list[str] = field(default_factory=list)
     #: wall time of the macro steps alone (s): no loading, instantiation, initialization, teardown
     loop_time_s: float = 0.0
+    #: rows computed: ``len(rows)`` when they are kept, also when only streamed (``keep_rows=False``)
+    n_rows: int = 0
+    #: the last row computed (None before the first)
+    last_row: list[float] | None = None
+
+    def __post_init__(self):
+        if self.rows and not self.n_rows:
+            self.n_rows = len(self.rows)
+        if self.rows and self.last_row is None:
+            self.last_row = self.rows[-1]
 
     def array(self) -> np.ndarray:
         return np.array(self.rows, dtype=float).reshape(len(self.rows), len(self.columns))
@@ -106,7 +116,7 @@ class _Unit:
 
 def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel", t0: float = 0.0,
         start_values: dict[str, dict] | None = None, schedule: Schedule | None = None,
-        progress=None, sink=None, workdir: str | None = None) -> Result:
+        progress=None, sink=None, workdir: str | None = None, keep_rows: bool = True) -> Result:
     """Co-simulate ``system`` from t0 to t_end with communication step ``step`` (s).
 
     ``start_values`` (component → {variable: value}) are set in initialization mode after
@@ -114,6 +124,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     ``sink``, if given, gets ``header(columns)`` once and ``row(values)`` per row as they
     are computed (so a crash of the process still leaves them on disk). The FMUs are extracted
     into subfolders of ``workdir`` (default: the system's temporary folder) and removed at the end.
+    ``keep_rows=False`` keeps no row in ``Result.rows`` (memory stays flat however long the run:
+    the rows go to ``sink`` only); ``Result.n_rows`` and ``Result.last_row`` still tell how far it got.
     A non-OK status stops the run: ``Result.error`` holds the FMU's message and the rows
     computed so far are kept. Problems found before any step raise SystemError_.
     """
@@ -132,6 +144,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     n_steps = int(round((t_end - t0) / step))
     units: list[_Unit] = []
     result = Result([], [], ordering, step)
+    last: list[float] = []  # the last row completed
+    done = 0  # rows completed
     wall = time.perf_counter()
     try:
         for name, path in system.components.items():
@@ -149,7 +163,7 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
         if sink is not None:
             sink.header(result.columns)
         last_report = loop_start = time.perf_counter()
-        rows, append = result.rows, result.rows.append
+        append = result.rows.append if keep_rows else None
         sink_row = sink.row if sink is not None else None
         step_all = _step_jacobi if ordering == "jacobi" else _step_gauss_seidel
         # The rows are many small lists that live until the end: pausing the cyclic garbage
@@ -170,7 +184,10 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
                     row += held
                 else:
                     row += step_all(units, t, step)
-                append(row)
+                last = row
+                done += 1
+                if append is not None:
+                    append(row)
                 if sink_row is not None:
                     sink_row(row)
                 if progress and time.perf_counter() - last_report > 0.5:
@@ -183,14 +200,19 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
         final = [t0 + n_steps * step]
         for u in units:
             final += u.values
-        rows.append(final + (rows[-1][len(final):] if rows else []))
+        final += last[len(final):]  # the inputs (and schedule values) held over the last step
+        last = final
+        done += 1
+        if append is not None:
+            append(final)
         if sink is not None:
-            sink.row(rows[-1])
+            sink.row(final)
         for u in units:
             u.comp.terminate()
     except FMUError as e:
         result.error = str(e)
     finally:
+        result.n_rows, result.last_row = done, (list(last) if done else None)
         for u in units:
             try:
                 u.comp.free()
