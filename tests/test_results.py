@@ -64,3 +64,61 @@ def test_trajectory_csv_is_what_the_csv_module_writes(tmp_path):
     assert text == expected.getvalue()
     back = list(csv.reader(io.StringIO(text), quoting=csv.QUOTE_NONNUMERIC))
     assert back[0] == result.columns and [[float(v) for v in r] for r in back[1:]] == result.rows
+
+
+def test_the_csv_written_block_by_block_from_the_rows_on_disk_is_the_same(tmp_path):
+    """`cosim run` writes trajectory.csv from the rows file in blocks; the bytes are write_trajectory's."""
+    from cosim.master.rows import RowFile, write_csv
+
+    columns, rows = ["time", "a.x", "b.y[1]"], _rows(2500, 3, seed=3)
+    sink = RowSink(tmp_path / "r.bin")
+    sink.header(columns)
+    for r in rows:
+        sink.row(r)
+    sink.close()
+    whole = write_trajectory(Result(columns, rows, "gauss-seidel", 1e-3), tmp_path / "whole.csv").read_bytes()
+    on_disk = RowFile(tmp_path / "r.bin")
+    assert len(on_disk) == 2500 and on_disk.last().tolist() == rows[-1]
+    for block_rows in (1, 7, 1000, 10_000):
+        path = write_csv(tmp_path / f"blocks{block_rows}.csv", on_disk.columns, on_disk.blocks(block_rows))
+        assert path.read_bytes() == whole
+    assert on_disk.read(["b.y[1]", "time"]).tolist() == [[r[2], r[0]] for r in rows]
+    picks = [0, 5, 1999, 2499]
+    assert on_disk.take(picks).tolist() == [rows[k] for k in picks]
+    assert sorted(p.name for p in tmp_path.iterdir()) == \
+        sorted(["blocks1.csv", "blocks7.csv", "blocks1000.csv", "blocks10000.csv", "r.bin", "r.bin.columns.json",
+                "whole.csv"])
+
+
+def test_a_failed_csv_write_leaves_the_old_file(tmp_path):
+    from cosim.master.rows import write_csv
+
+    path = write_csv(tmp_path / "t.csv", ["time"], [[[0.0]]])
+    old = path.read_bytes()
+
+    def blocks():
+        yield [[1.0]]
+        raise OSError(28, "No space left on device")
+
+    try:
+        write_csv(path, ["time"], blocks())
+    except OSError:
+        pass
+    assert path.read_bytes() == old and [p.name for p in tmp_path.iterdir()] == ["t.csv"]
+
+
+def test_decimation_keeps_every_curves_extremes():
+    import numpy as np
+
+    from cosim.analysis.plots import decimation_indices
+
+    assert decimation_indices([np.zeros(20_000)]) is None  # short enough: drawn whole
+    rng = np.random.default_rng(0)
+    n = 600_001
+    a, b = np.cumsum(rng.normal(size=n)), rng.normal(size=n)
+    b[123_457], b[400_001] = 50.0, -50.0  # single-sample spikes
+    keep = decimation_indices([a, b], max_points=20_000)
+    assert len(keep) <= 20_010 and np.all(np.diff(keep) > 0) and keep[0] == 0 and keep[-1] == n - 1
+    for y in (a, b):
+        assert y[keep].max() == y.max() and y[keep].min() == y.min()
+    assert {123_457, 400_001} <= set(keep.tolist())
