@@ -2,7 +2,10 @@
 
 The paper's scenario (arm at 2° → 0) and set-point steps from rest. Each run is stepped by the
 master in a child process (:func:`cosim.master.isolated.run_isolated`), stopped early when the
-plant diverges or the wall-time budget is spent, and summed up by :func:`figures`.
+plant diverges or the wall-time budget is spent, and summed up by :func:`figures`. The child
+process is run_isolated's: it dies with ``compare``, is stopped (and :class:`Interrupted` raised)
+on SIGINT, SIGTERM and SIGHUP, is stopped as hung after ``step_timeout`` s without a new row, and
+leaves nothing in the temporary folder, whatever became of it.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from control_design.scenario import PAPER_THETA_ARM_0
 from cosim.analysis.metrics import settling_time
 from cosim.analysis.results import energy
 from cosim.master.fmu import FMUError
-from cosim.master.isolated import run_isolated
+from cosim.master.isolated import DEFAULT_STEP_TIMEOUT, run_isolated
 from cosim.master.system import SystemError_
 
 #: A state beyond these magnitudes counts as diverged (rad, rad/s).
@@ -100,15 +103,17 @@ class Watchdog:
 
 
 def run_scenario(system, scenario: Scenario, t_end: float, step: float, controller_values: dict,
-                 max_wall_s: float, csv_path: Path):
-    """Co-simulate one scenario in a child process (an FMU that crashes or returns fmi2Fatal ends
-    that run only); the trajectory lands in ``csv_path``. Returns the master's Result, or the
-    reason the system was refused before any step."""
+                 max_wall_s: float, csv_path: Path, step_timeout: float | None = DEFAULT_STEP_TIMEOUT):
+    """Co-simulate one scenario in a child process (an FMU that crashes, hangs for ``step_timeout``
+    s or returns fmi2Fatal ends that run only); the trajectory lands in ``csv_path``. Returns the
+    master's Result, or the reason the system was refused before any step. SIGINT, SIGTERM and
+    SIGHUP stop the child and raise :class:`~cosim.master.isolated.Interrupted`."""
     start = scenario.start_values()
     start["controller"].update(controller_values)
     try:
         return run_isolated(system, t_end, step, "gauss-seidel", csv_path, start_values=start,
-                            progress=WallBudget(max_wall_s), watch=Watchdog(scenario.theta_ref))
+                            progress=WallBudget(max_wall_s), watch=Watchdog(scenario.theta_ref),
+                            step_timeout=step_timeout)
     except SystemError_ as e:
         return str(e)
 
