@@ -75,6 +75,20 @@ def test_time_is_t0_plus_k_h(pair):
     assert len(t) == 1001 and np.array_equal(t, np.arange(1001) * 1e-4)
 
 
+def test_a_run_that_only_streams_its_rows_keeps_none(pair):
+    class Sink:
+        def header(self, columns):
+            self.columns, self.rows = columns, []
+
+        def row(self, values):
+            self.rows.append(list(values))
+
+    kept, sink = run(pair, 0.05, 1e-3, start_values=PAPER), Sink()
+    streamed = run(pair, 0.05, 1e-3, start_values=PAPER, sink=sink, keep_rows=False)
+    assert streamed.rows == [] and streamed.n_rows == kept.n_rows == len(kept.rows) == 51
+    assert sink.rows == kept.rows and streamed.last_row == kept.last_row == kept.rows[-1]
+
+
 def test_ssd_round_trip(pair, tmp_path):
     for f in pair.components.values():
         shutil.copy(f, tmp_path)
@@ -184,7 +198,9 @@ def cosim_cli(*args, cwd):
 
 
 def _partial_rows(out: Path) -> list[list[str]]:
-    with open(out / "trajectory.csv") as f:
+    """The trajectory of a failed run: beside the result (none here), in failed-run/."""
+    assert not (out / "trajectory.csv").exists()
+    with open(out / "failed-run" / "trajectory.partial.csv") as f:
         return list(csv.reader(f))
 
 

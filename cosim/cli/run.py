@@ -18,6 +18,9 @@ from cosim.cli.design_args import add_design_arguments, design_from_args
 from cosim.cli.errors import CLIError
 from cosim.master import ORDERINGS
 
+#: --step-timeout's default (s); cosim.master.isolated.DEFAULT_STEP_TIMEOUT, not imported with the parser
+DEFAULT_STEP_TIMEOUT = 60.0
+
 
 def add_parser(subparsers) -> None:
     """Register ``run`` on the subparsers of ``python -m cosim``."""
@@ -43,7 +46,12 @@ def add_parser(subparsers) -> None:
                    help="parameter or start value, e.g. --set plant.J_arm=0.02 --set controller.theta_ref=1.57 "
                    "(repeatable; the paper's plant.theta_arm_0 = 2 deg is the default)")
     g.add_argument("--reference", metavar="CSV", help="set-point schedule: columns time, theta_ref (rad)")
-    g.add_argument("--out", default="results", help="output folder (default results/)")
+    g.add_argument("--out", default="results", help="output folder (default results/); a run replaces its "
+                   "trajectory.csv, summary.json and plots only once it is complete, and puts a failed or "
+                   "interrupted one into failed-run/ inside it")
+    g.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
+                   help=f"stop the run as hung when no new row came for SECONDS (default {DEFAULT_STEP_TIMEOUT:g}; "
+                   "0 = wait for ever)")
     g.add_argument("--quiet", action="store_true", help="print only warnings and errors")
     add_design_arguments(p)
     p.set_defaults(func=cmd_run)
@@ -52,11 +60,7 @@ def add_parser(subparsers) -> None:
 def cmd_run(args) -> int:
     """The main job: co-simulate, write results, print the paper comparison."""
     from control_design.sampling import step_warning
-    from cosim.analysis.metrics import paper_comparison
-    from cosim.analysis.results import plot_result, run_summary, write_summary
     from cosim.build.pythonfmus import bundled_design
-    from cosim.master.isolated import run_isolated
-    from cosim.master.system import SystemError_
 
     say = (lambda *a, **k: None) if args.quiet else print
     if not (math.isfinite(args.step) and args.step > 0 and math.isfinite(args.t_end) and args.t_end > 0):
@@ -73,32 +77,111 @@ def cmd_run(args) -> int:
             print(f"warning: {w}", file=sys.stderr)
     say(f"co-simulating {', '.join(f'{n} = {p.name}' for n, p in system.components.items())}: "
         f"{args.t_end:g} s at h = {args.step:g} s, {args.ordering}")
+    return run_into(args, system, start, schedule, warnings, say)
+
+
+def run_into(args, system, start: dict, schedule, warnings: list[str], say) -> int:
+    """Run ``system`` in a child process and replace the result in ``--out`` once it is complete.
+
+    The run holds a lock on --out (a second run into it is refused, exit 2) and writes into a
+    staging folder there; the previous result stays as it was until the new one is complete,
+    and is kept when the run fails (exit 1) or is interrupted (SIGINT 130, SIGTERM 143, SIGHUP
+    129): that run's partial trajectory and its error go to --out/failed-run/.
+    """
+    from atomicio.files import LockBusy, locked
+    from cosim.analysis import results as res
+    from cosim.master.isolated import Interrupted, deferred_signals, run_streamed, stop_signals
+    from cosim.master.loop import Result
+    from cosim.master.rows import RowFile
+    from cosim.master.system import SystemError_
+
+    timeout = args.step_timeout
+    if not (math.isfinite(timeout) and timeout >= 0):
+        raise CLIError(f"--step-timeout must be >= 0 s (0 = none), got {timeout:g}")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        result = run_isolated(system, args.t_end, args.step, args.ordering, out / "trajectory.csv",
-                              start_values=start, schedule=schedule, progress=Progress(not args.quiet))
-    except SystemError_ as e:
-        raise CLIError(str(e)) from None
-    result.warnings += warnings
     theta_ref = start.get("controller", {}).get("theta_ref", 0.0)
-    summary = run_summary(result, theta_ref=theta_ref)
-    write_summary(summary, out / "summary.json")
-    plots = plot_result(result, out, title=f"{args.ordering}, h = {args.step:g} s", theta_ref=theta_ref)
-    say(f"wrote {out}/trajectory.csv ({len(result.rows)} rows), summary.json"
-        + (f" and {', '.join(p.name for p in plots)}" if plots else ""))
+    progress = Progress(not args.quiet)
+    result = Result([], [], args.ordering, args.step)
+
+    def failed(stage: Path, rows: RowFile, why: str) -> str:
+        """Keep the failed run beside the result; the sentence saying where everything is."""
+        kept = f"the previous results in {out}/ are kept"
+        try:
+            folder, note = res.keep_failed_run(stage, out, result, rows, why, theta_ref=theta_ref)
+        except OSError as e:
+            return f"{kept}; nothing of this run could be kept ({e.strerror or e})"
+        return f"{kept}; {note} in {folder}/" if folder else f"{kept}; {note}"
+
+    try:
+        with stop_signals(), locked(out, f"--out {out}/"), res.staging(out) as stage:
+            rows_path = stage / "rows.bin"
+            try:
+                result = run_streamed(system, args.t_end, args.step, args.ordering, rows_path, start_values=start,
+                                      schedule=schedule, step_timeout=timeout or None, report=progress)
+            except SystemError_ as e:
+                progress.end()
+                raise CLIError(str(e)) from None
+            except Interrupted as e:
+                progress.end()
+                rows = RowFile(rows_path)
+                where = _where(rows)
+                result.error = f"interrupted by {e.name} {where}"
+                print(f"interrupted by {e.name} {where}: {failed(stage, rows, result.error)}", file=sys.stderr)
+                return e.exit_code
+            progress.end(1.0 if result.error is None else None)
+            result.warnings += warnings
+            rows = RowFile(rows_path)
+            if result.error:
+                print(f"error: the run stopped {_where(rows)}: {result.error}", file=sys.stderr)
+                print(failed(stage, rows, result.error), file=sys.stderr)
+                return 1
+            committed = False
+            try:
+                names, summary = res.write_result(stage, result, rows, theta_ref=theta_ref,
+                                                  title=f"{args.ordering}, h = {args.step:g} s")
+                with deferred_signals():  # a signal now is taken once the result is in place
+                    res.commit_result(stage, out, names)
+                    committed = True
+            except OSError as e:
+                result.error = f"cannot write the results into {out}/: {e.strerror or e}"
+                print(f"error: {result.error}", file=sys.stderr)
+                print(failed(stage, rows, result.error), file=sys.stderr)
+                return 1
+            except Interrupted as e:
+                if committed:
+                    print(f"interrupted by {e.name} after the run was complete: its results are in {out}/",
+                          file=sys.stderr)
+                    return e.exit_code
+                result.error = f"interrupted by {e.name} while the results were written"
+                print(f"{result.error}: {failed(stage, rows, result.error)}", file=sys.stderr)
+                return e.exit_code
+    except LockBusy as e:
+        raise CLIError(str(e)) from None
+    except Interrupted as e:  # a second signal, while a failed run was being kept
+        print(f"interrupted by {e.name}: the previous results in {out}/ are kept", file=sys.stderr)
+        return e.exit_code
+    except OSError as e:  # --out itself: not a folder, not writable
+        raise CLIError(f"cannot write into {out}/: {e.strerror or e}") from None
+    _report(say, out, len(rows), names, summary)
+    return 0
+
+
+def _where(rows) -> str:
+    last = rows.last()
+    return f"at t = {last[0]:g} s" if last is not None else "before the first step"
+
+
+def _report(say, out: Path, n_rows: int, names: list[str], summary: dict) -> None:
+    from cosim.analysis.metrics import paper_comparison
+
+    plots = [n for n in names if n.endswith(".png")]
+    say(f"wrote {out}/trajectory.csv ({n_rows} rows), summary.json" + (f" and {', '.join(plots)}" if plots else ""))
     if "settling_time_s" in summary:
         say("\n" + "\n".join(paper_comparison(summary)))
         say(f"{'wall time [s]':28s}{'':>12s}{summary['wall_time_s']:12.3g}"
             f"   (loading and stepping the FMUs, {summary['real_time_factor']:.1f} x real time)")
         say(f"{'  of which the steps [s]':28s}{'':>12s}{summary['loop_time_s']:12.3g}"
             f"   ({summary['loop_real_time_factor']:.1f} x real time, the rows streamed to disk as they go)")
-    if result.error:
-        print(f"error: the run stopped at t = {result.rows[-1][0] if result.rows else 0:g} s: {result.error}",
-              file=sys.stderr)
-        print(f"partial results kept in {out}/", file=sys.stderr)
-        return 1
-    return 0
 
 
 def parse_sets(items: list[str]) -> dict[str, dict[str, float]]:
@@ -219,7 +302,8 @@ def _build_defaults(args, fmus: Path, need_plant: bool, need_controller: bool, s
 
 
 class Progress:
-    """A one-line progress bar on stderr for runs that take more than a moment."""
+    """A one-line progress bar on stderr for runs that take more than a moment (drawn by the
+    parent process from the rows the child has written)."""
 
     def __init__(self, enabled: bool):
         self.enabled = enabled
@@ -228,11 +312,16 @@ class Progress:
     def __call__(self, fraction: float) -> None:
         if not self.enabled:
             return
-        if fraction >= 1.0 and not self.shown:
-            return
         n = int(30 * fraction)
         sys.stderr.write(f"\r  co-simulating [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f} %")
-        if fraction >= 1.0:
-            sys.stderr.write("\n")
         sys.stderr.flush()
         self.shown = True
+
+    def end(self, fraction: float | None = None) -> None:
+        """Finish the bar's line, if one was drawn (at ``fraction``, when given)."""
+        if self.shown:
+            if fraction is not None:
+                self(fraction)
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self.shown = False
