@@ -346,7 +346,7 @@ def test_a_newer_failed_run_replaces_an_older_one_and_a_complete_run_removes_it(
 # -- two runs, one folder ---------------------------------------------------------------------------
 
 def test_a_second_run_into_the_same_folder_is_refused(case):
-    first = case.start("--t-end", "2", "--set", "plant.delay=0.001")
+    first = case.start("--t-end", "4", "--set", "plant.delay=0.001")  # long enough for the second to start
     _child_of(first, case.out)
     second = case.run("--t-end", "0.1")
     assert second.returncode == 2
@@ -356,8 +356,8 @@ def test_a_second_run_into_the_same_folder_is_refused(case):
     _, stderr = first.communicate(timeout=60)
     assert first.returncode == 0, stderr
     summary = json.loads((case.out / "summary.json").read_text())
-    assert summary["steps"] == 2000  # the first run's, whole
-    assert len((case.out / "trajectory.csv").read_text().splitlines()) == 1 + 2001
+    assert summary["steps"] == 4000  # the first run's, whole
+    assert len((case.out / "trajectory.csv").read_text().splitlines()) == 1 + 4001
     case.assert_nothing_left()
 
 
@@ -432,4 +432,11 @@ def test_compare_with_a_crashing_fmu_leaves_no_folder(case, compare_fmus):
     report = json.loads((out / "compare.json").read_text())
     outcomes = [c["outcome"] for s in report["scenarios"] for c in s["controllers"].values()]
     assert outcomes and all("SIGABRT" in o for o in outcomes), outcomes
+    case.assert_nothing_left()
+
+
+def test_a_bad_step_timeout_is_refused_in_one_line(case):
+    r = case.run("--t-end", "0.1", "--step-timeout", "-1")
+    assert r.returncode == 2 and _lines(r.stderr) == ["error: --step-timeout must be >= 0 s (0 = none), got -1"]
+    case.assert_previous_kept()
     case.assert_nothing_left()

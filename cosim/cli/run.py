@@ -105,7 +105,7 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say) -> i
 
     def failed(stage: Path, rows: RowFile, why: str) -> str:
         """Keep the failed run beside the result; the sentence saying where everything is."""
-        kept = f"the previous results in {out}/ are kept"
+        kept = _kept(out)
         try:
             folder, note = res.keep_failed_run(stage, out, result, rows, why, theta_ref=theta_ref)
         except OSError as e:
@@ -158,12 +158,21 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say) -> i
     except LockBusy as e:
         raise CLIError(str(e)) from None
     except Interrupted as e:  # a second signal, while a failed run was being kept
-        print(f"interrupted by {e.name}: the previous results in {out}/ are kept", file=sys.stderr)
+        print(f"interrupted by {e.name}: {_kept(out)}", file=sys.stderr)
         return e.exit_code
     except OSError as e:  # --out itself: not a folder, not writable
         raise CLIError(f"cannot write into {out}/: {e.strerror or e}") from None
     _report(say, out, len(rows), names, summary)
     return 0
+
+
+def _kept(out: Path) -> str:
+    """What became of the result in ``out`` when a run did not replace it."""
+    from cosim.analysis.results import RESULT_FILES
+
+    if any((out / name).exists() for name in RESULT_FILES):
+        return f"the previous results in {out}/ are kept"
+    return f"nothing in {out}/ was replaced"
 
 
 def _where(rows) -> str:

@@ -249,7 +249,7 @@ def _wait(child, beat: Heartbeat, step_timeout: float | None, expected: int, rep
         elif step_timeout and now - since > (limit := step_timeout if state[1] else max(step_timeout, _START_S)):
             if not state[1]:
                 return f"the co-simulation process did not start within {limit:g} s; it was stopped"
-            what = "no new row" if state[0] else "no first row (loading, instantiating or initializing the FMUs)"
+            what = "no new row" if state[1] >= 2 else "the FMUs not loaded and initialized"
             return (f"{what} for {limit:g} s (step timeout {step_timeout:g} s): an FMU hung "
                     f"(a doStep or another call that did not return); the run was stopped")
         if report is not None and now - reported >= 0.5:
