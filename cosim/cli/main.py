@@ -158,6 +158,6 @@ def main(argv=None) -> int:
     except (CLIError, DesignError, BuildError, LockBusy) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # Ctrl-C, or cosim.master.isolated.Interrupted for SIGTERM and SIGHUP too
         print("interrupted", file=sys.stderr)
-        return 130
+        return getattr(e, "exit_code", 130)
