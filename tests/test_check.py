@@ -520,3 +520,11 @@ def test_an_fmu_that_crashes_the_process_is_a_fail_row(built):
     assert lifecycle.status == FAIL and "crashed the checking process" in lifecycle.detail
     assert "SIGSEGV" in lifecycle.detail
     assert all(r.status == SKIP for r in results[CHECK_NAMES.index("lifecycle") + 1:])
+
+
+def test_a_crashing_fmu_leaves_nothing_in_the_temporary_folder(built, tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the parent makes the child's folder
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    results = run_checks(built["segfault"])  # the child dies at once: it can clean nothing up
+    assert any(r.status == FAIL for r in results)
+    assert list(tmp_path.iterdir()) == []

@@ -13,6 +13,7 @@ failures (a slave raising, an FMI call returning a non-OK status) are FAIL rows 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 import tempfile
@@ -495,14 +496,17 @@ def _run_isolated(path: Path, timeout_s: float) -> list[CheckResult]:
     import subprocess
     import sys
 
-    try:
-        proc = subprocess.run([sys.executable, "-m", "cosim.check", str(path)], capture_output=True, text=True,
-                              timeout=timeout_s)
-        out, code = proc.stdout, proc.returncode
-        why = f"the FMU crashed the checking process ({_exit_text(code)})"
-    except subprocess.TimeoutExpired as e:
-        out, code = (e.stdout.decode() if isinstance(e.stdout, bytes) else e.stdout) or "", None
-        why = f"the FMU hung: no answer within {timeout_s:g} s"
+    # The folder the child extracts into is made and removed here, so that a child that crashes
+    # or hangs leaves nothing behind.
+    with tempfile.TemporaryDirectory(prefix="cosim-check-", ignore_cleanup_errors=True) as workdir:
+        try:
+            proc = subprocess.run([sys.executable, "-m", "cosim.check", str(path), workdir], capture_output=True,
+                                  text=True, timeout=timeout_s)
+            out, code = proc.stdout, proc.returncode
+            why = f"the FMU crashed the checking process ({_exit_text(code)})"
+        except subprocess.TimeoutExpired as e:
+            out, code = (e.stdout.decode() if isinstance(e.stdout, bytes) else e.stdout) or "", None
+            why = f"the FMU hung: no answer within {timeout_s:g} s"
     results = [CheckResult(**json.loads(line)) for line in out.splitlines() if line.startswith("{")]
     if code == 0 and len(results) == len(CHECKS):
         return results
@@ -524,12 +528,19 @@ def _exit_text(code: int) -> str:
     return f"exit status {code}"
 
 
-def run_battery(path: Path, report: Callable[[CheckResult], None] | None = None) -> list[CheckResult]:
-    """The battery in this process; ``report`` is called with each result as it is known."""
+def run_battery(path: Path, report: Callable[[CheckResult], None] | None = None,
+                workdir: str | Path | None = None) -> list[CheckResult]:
+    """The battery in this process; ``report`` is called with each result as it is known.
+
+    The FMU is extracted into ``workdir`` (left for its owner to remove), or into a temporary
+    folder removed at the end.
+    """
     results: list[CheckResult] = []
     # Check name -> the check whose failure stops everything that needs it.
     blocked_by: dict[str, str] = {}
-    with tempfile.TemporaryDirectory(prefix="cosim-check-", ignore_cleanup_errors=True) as tmp:
+    with contextlib.ExitStack() as stack:
+        tmp = workdir if workdir is not None else stack.enter_context(
+            tempfile.TemporaryDirectory(prefix="cosim-check-", ignore_cleanup_errors=True))
         ctx = _Context(path=Path(path), workdir=Path(tmp))
         for name, check, needs in CHECKS:
             root = next((blocked_by[n] for n in needs if n in blocked_by), None)
