@@ -5,7 +5,8 @@ the project imports) and the design in ``resources/tspdc_design.json``.
 
 Timing: doStep(t_k, h) computes τ_in from the inputs set at t_k, so a master that
 steps the controller before the plant (Gauss–Seidel) closes a zero-delay
-sample-and-hold loop. Errors make doStep return False (fmi2Discard) after logging.
+sample-and-hold loop. Errors make doStep return False (fmi2Discard) after logging; other
+refused calls log an error (fmu_common/slavebase.py).
 A missing or broken design file makes exitInitializationMode refuse (logged error);
 the variables it would have given (weights, gains, premise bounds) are then absent.
 """
@@ -61,6 +62,7 @@ class TSPDCController(SlaveBase):
 
     description = "Takagi-Sugeno PDC controller for the flexible-joint arm, gains from LMIs"
     state_attributes = ("tau_max", "tau_in", "w", "in_region", "K", "z_min", "z_max", "par")
+    step_attributes = ("tau_in", "w", "in_region")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -112,8 +114,8 @@ class TSPDCController(SlaveBase):
 
     def start(self) -> None:
         self._m = model.bind(model.ArmParams(**self.par))
-        if self.inputs_finite(0.0):  # the first output, from the initial inputs
-            self.step(0.0, 0.0)
+        if self.inputs_finite(self.time):  # the first output, from the initial inputs
+            self.step(self.time, 0.0)
 
     def step(self, t: float, h: float) -> bool:
         u = self.inputs

@@ -39,6 +39,7 @@ class LinearController(SlaveBase):
 
     description = "Linear state-feedback controller (LQR at the nominal point) for the flexible-joint arm"
     state_attributes = ("tau_max", "tau_in", "K")
+    step_attributes = ("tau_in",)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -64,8 +65,8 @@ class LinearController(SlaveBase):
         return saturation.torque_limit_problem(self.tau_max)
 
     def start(self) -> None:
-        if self.inputs_finite(0.0):  # the first output, from the initial inputs
-            self.step(0.0, 0.0)
+        if self.inputs_finite(self.time):  # the first output, from the initial inputs
+            self.step(self.time, 0.0)
 
     def step(self, t: float, h: float) -> bool:
         u = self.inputs

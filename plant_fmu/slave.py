@@ -2,8 +2,9 @@
 
 Bundled as ``armplant_slave`` with the physics under ``armplant_rt`` (the build
 renames the ``plant_fmu`` imports), so it shares no module name with another FMU.
-Errors: a bad input or step size makes doStep return False, which pythonfmu maps
-to fmi2Discard, after logging the reason; the state is left unchanged.
+Errors: a bad input, step size or communication point, or a doStep outside step mode,
+makes doStep return False, which pythonfmu maps to fmi2Discard, after logging the reason;
+the state is left unchanged. Other refused calls (fmu_common/slavebase.py) log an error.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ class ArmPlant(SlaveBase):
 
     description = "Flexible-joint arm of Al-Darraji et al. (CMC 2022), nonlinear plant, SI units"
     state_attributes = ("x", "x0", "par", "opt", "fixed_substeps", "h_next")
+    step_attributes = ("x", "h_next")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -82,16 +82,17 @@ def test_gains_are_parameters_with_the_design_as_start(component, controller_pat
     K = np.array([-40.0, 30.0, -2.0, -1.0, -0.5, -0.2])  # one linear feedback in every rule
     ctrl = component(controller_path)
     ctrl.initialize({gain_name(j, i): float(K[i - 1]) for j in range(1, R + 1) for i in range(1, 7)})
-    for x in random_states(20, seed=2):
-        assert step_with(ctrl, x, theta_ref=0.1)[0] == pytest.approx(K @ (x - [0.1, 0.1, 0.1, 0, 0, 0]), rel=1e-12)
+    for k, x in enumerate(random_states(20, seed=2)):
+        assert step_with(ctrl, x, t=k * 1e-3, theta_ref=0.1)[0] == pytest.approx(K @ (x - [0.1, 0.1, 0.1, 0, 0, 0]),
+                                                                             rel=1e-12)
 
 
 def test_saturation(component, controller_path, default_design):
     ctrl = component(controller_path)
     ctrl.initialize({"tau_max": 2.0})
-    for x in random_states(50, seed=3):
+    for k, x in enumerate(random_states(50, seed=3)):
         tau = numpy_pdc(default_design, x)[0]
-        assert step_with(ctrl, x)[0] == pytest.approx(max(-2.0, min(2.0, tau)), rel=1e-12)
+        assert step_with(ctrl, x, t=k * 1e-3)[0] == pytest.approx(max(-2.0, min(2.0, tau)), rel=1e-12)
 
 
 def test_leaving_the_region_warns_once_per_excursion(component, controller_path, default_design):
@@ -159,16 +160,20 @@ def test_state_round_trip(component, controller_path):
     ctrl.initialize({"tau_max": 5.0})
     xs = random_states(20, seed=4)
     step_with(ctrl, xs[0])
+
+    def run():  # from t = 1 ms, where the state was saved (the FMU's time is part of it)
+        return [step_with(ctrl, x, t=k * 1e-3) for k, x in enumerate(xs[1:], start=1)]
+
     state = ctrl.slave.getFMUstate()
-    first = [step_with(ctrl, x) for x in xs[1:]]
+    first = run()
     blob = ctrl.slave.serializeFMUstate(state)
     ctrl.slave.setFMUstate(state)
-    assert [step_with(ctrl, x) for x in xs[1:]] == first
+    assert run() == first
     ctrl.slave.freeFMUstate(state)
     restored = ctrl.slave.deSerializeFMUstate(blob)
     ctrl.slave.setFMUstate(restored)
     ctrl.slave.freeFMUstate(restored)
-    assert [step_with(ctrl, x) for x in xs[1:]] == first
+    assert run() == first
 
 
 def test_validates_and_runs_alone_in_fmpy(controller_path, default_design):

@@ -180,21 +180,33 @@ def test_plant_get_set_real_equal_pythonfmu(plant_slave):
     assert s.opt == twin.opt and s.par == twin.par and s.x0 == twin.x0
 
 
-def test_plant_access_errors_are_pythonfmus(plant_slave):
+def _last_error(slave) -> str:
+    (msg,) = [m.msg for m in slave.log_queue[-1:] if m.status.name == "error"]
+    return msg
+
+
+def test_plant_access_errors_are_logged_not_raised(plant_slave):
+    """Where pythonfmu's generic paths raise (KeyError, TypeError: fmi2Fatal, then a crashed host),
+    the base logs an error, refuses the values and changes nothing (tests/test_fmu_guards.py)."""
     s = plant_slave
     integer_vr = next(vr for vr, v in s.vars.items() if type(v).__name__ == "Integer")
     for vrs in ([integer_vr], [s._output_vrs[0], integer_vr]):
-        with pytest.raises(TypeError) as ours:
-            s.get_real(vrs)
-        with pytest.raises(TypeError) as theirs:
+        with pytest.raises(TypeError):
             Fmi2Slave.get_real(s, vrs)
-        assert str(ours.value) == str(theirs.value)
-    with pytest.raises(KeyError):
-        s.get_real([10_000])
-    with pytest.raises(TypeError, match="not of type Real"):
-        s.set_real([integer_vr], [1.0])
-    with pytest.raises(TypeError):  # an output has no setter, as in pythonfmu
-        s.set_real([s._output_vrs[0]], [1.0])
+        got = s.get_real(vrs)
+        assert len(got) == len(vrs) and math.isnan(got[-1])
+        assert got[:-1] == Fmi2Slave.get_real(s, vrs[:-1])  # the values of the others are given
+        assert _last_error(s) == f"ArmPlant: fmi2GetReal: value reference {integer_vr} (fixed_substeps) " \
+                                 "is not of this type"
+    assert math.isnan(s.get_real([10_000])[0])
+    assert _last_error(s) == "ArmPlant: fmi2GetReal: no variable with value reference 10000"
+    before = s._get_fmu_state()
+    s.set_real([integer_vr], [1.0])
+    assert "is not of this type" in _last_error(s)
+    s.set_real([s._output_vrs[0]], [1.0])  # an output
+    assert _last_error(s) == "ArmPlant: fmi2SetReal: theta_motor is an output and cannot be set"
+    s.set_real([s._input_vrs[0], 10_000], [1.0, 1.0])  # the input is not set either
+    assert s._get_fmu_state() == before
 
 
 def test_controller_get_set_equal_pythonfmu(controller_slave, tmp_path):
@@ -217,17 +229,19 @@ def test_controller_get_set_equal_pythonfmu(controller_slave, tmp_path):
         _same_get(s, list(mix))
     assert s.get_boolean([s._flag_vr]) == Fmi2Slave.get_boolean(s, [s._flag_vr]) == [True]
     bool_and_real = [s._flag_vr, s._output_vrs[0]]
-    with pytest.raises(TypeError) as ours:
-        s.get_boolean(bool_and_real)
-    with pytest.raises(TypeError) as theirs:
+    with pytest.raises(TypeError):
         Fmi2Slave.get_boolean(s, bool_and_real)
-    assert str(ours.value) == str(theirs.value)
-    s.set_real(s._output_vrs[:1], [1.0])  # pythonfmu gives tau_in an attribute setter ...
-    Fmi2Slave.set_real(twin, twin._output_vrs[:1], [1.0])
-    assert s.tau_in == twin.tau_in == 1.0
-    for slave, set_real in ((s, s.set_real), (twin, lambda *a: Fmi2Slave.set_real(twin, *a))):
-        with pytest.raises(TypeError):  # ... and the weights none
-            set_real(slave._output_vrs[1:2], [0.5])
+    assert s.get_boolean(bool_and_real) == [True, False]  # refused (logged), not raised
+    assert _last_error(s).endswith(f"value reference {s._output_vrs[0]} (tau_in) is not of this type")
+    tau = s.tau_in
+    Fmi2Slave.set_real(twin, twin._output_vrs[:1], [1.0])  # pythonfmu gives tau_in an attribute setter ...
+    assert twin.tau_in == 1.0
+    s.set_real(s._output_vrs[:1], [1.0])  # ... which the base never calls: an output cannot be set
+    assert s.tau_in == tau and _last_error(s) == "TSPDCController: fmi2SetReal: tau_in is an output and cannot be set"
+    with pytest.raises(TypeError):  # and the weights have no setter at all
+        Fmi2Slave.set_real(twin, twin._output_vrs[1:2], [0.5])
+    s.set_real(s._output_vrs[1:2], [0.5])
+    assert _last_error(s) == "TSPDCController: fmi2SetReal: w[1] is an output and cannot be set"
 
 
 def test_controller_reports_the_first_non_finite_input(controller_slave):
@@ -241,7 +255,7 @@ def test_controller_reports_the_first_non_finite_input(controller_slave):
     # torque stays finite: an overflowing torque is an error of its own, test_slavebase.py)
     s.inputs[:] = [1e308, 1e308, 1e308, 0.0, 0.0, 0.0, 1e308]
     logged = len(s.log_queue)
-    assert s.do_step(1e-3, 1e-3)
+    assert s.do_step(0.0, 1e-3)  # from t = 0: the refused step did not advance the time
     assert len(s.log_queue) == logged
 
 

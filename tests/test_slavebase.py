@@ -241,7 +241,7 @@ def test_an_overflowing_torque_is_an_error_and_keeps_the_output(which, how, comp
     assert any(m.status == "ERROR" and "(overflow)" in m.text for m in ctrl.log)
     assert ctrl.get(["tau_in"]) == before  # the output is not the overflow
     ctrl.set(small)
-    ctrl.step(2e-3, 1e-3)  # and it goes on once the torque is finite again
+    ctrl.step(1e-3, 1e-3)  # and it goes on, from where it was, once the torque is finite again
     assert ctrl.get(["tau_in"]) == before
 
 
