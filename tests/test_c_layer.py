@@ -18,7 +18,7 @@ import pytest
 from fmi_calls import status_of
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import FMU2Slave, fmi2LastSuccessfulTime
 from fmpy.validation import validate_fmu
 
 from cosim.build import BuildError
@@ -283,6 +283,52 @@ def test_a_failed_step_is_logged_and_changes_nothing(component, gain_fmu):
     assert g.get(["y", "n_steps"]) == [8.0, 2]
 
 
+def test_do_step_starts_where_the_last_one_ended(component, gain_fmu):
+    g = component(gain_fmu)
+    g.initialize({"k": 2.0}, start_time=1.0)
+    with pytest.raises(FMUError, match=re.escape("GainC: fmi2DoStep from t = 0.0 s, but the instance is at "
+                                                 "t = 1.0 s (the end of the last step, or the start time)")):
+        g.step(0.0, 0.1)  # the start time of setupExperiment, not 0
+    g.step(1.0, 0.1)
+    with pytest.raises(FMUError, match=re.escape("but the instance is at t = 1.1 s")):
+        g.step(1.0, 0.1)  # not the same step twice
+    with pytest.raises(FMUError, match=re.escape("GainC: fmi2DoStep from t = 1.2 s")):
+        g.step(1.2, 0.1)  # nor one skipped
+    g.step(1.1 + 1e-10, 0.1)  # rounding is not a skipped step
+    assert g.get(["n_steps"]) == [2]
+    assert g.slave.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(1.2)  # the instance's time
+    g.reset()
+    g.initialize({"k": 2.0})  # fmi2Reset and setupExperiment set the time anew
+    g.step(0.0, 0.1)
+    g.reset()
+    g.setup(0.0)
+    with pytest.raises(FMUError, match=re.escape("GainC: fmi2SetupExperiment: start time must be finite, got nan")):
+        g.setup(math.nan)
+
+
+def test_no_step_or_initialization_ends_with_a_non_finite_output(component, gain_fmu):
+    g = component(gain_fmu)
+    g.initialize({"k": 2.0})
+    g.set({"limit": math.inf, "u": 1.0})  # the model's own check lets y = inf pass
+    g.step(0.0, 0.1)
+    before = g.get(["y", "t_step", "n_steps"])
+    g.set({"u": 1e308})
+    with pytest.raises(FMUError, match=re.escape("GainC: output y is inf after the step at t = 0.1 s")):
+        g.step(0.1, 0.1)
+    assert g.get(["y", "t_step", "n_steps"]) == before  # the layer undid it
+    g.set({"u": 1.5})
+    g.step(0.1, 0.1)
+    assert g.get(["y", "n_steps"]) == [3.0, 2]
+    fresh = component(gain_fmu, "fresh")
+    fresh.setup()
+    fresh.enter_initialization()
+    fresh.set({"u": -math.inf})
+    with pytest.raises(FMUError, match=re.escape("GainC refuses to initialize: output y is -inf")):
+        fresh.exit_initialization()
+    with pytest.raises(FMUError, match="refuses to initialize"):
+        fresh.step(0.0, 0.1)
+
+
 def test_refusal_at_exit_initialization_lasts_until_reset(component, gain_fmu):
     g = component(gain_fmu)
     g.setup()
@@ -316,6 +362,7 @@ def test_fmu_state_round_trips(slave):
     restored = other.deSerializeFMUstate(blob)
     other.setFMUstate(restored)
     other.freeFMUstate(restored)
+    assert status_of(other.doStep, 0.0, 0.1) == FMI2_ERROR  # and its time: the next step starts at 0.1
     other.setReal([VR["u"]], [5.0])
     other.doStep(0.1, 0.1)
     assert (other.getReal([VR["y"], VR["t_step"], VR["u"]]), other.getInteger([VR["n_steps"]])) == after

@@ -3,8 +3,12 @@
  *
  * A model is one file implementing the hooks of fmi2_model.h; this file does everything FMI asks
  * around them: instances and their modes, logging, checks of value references, types,
- * causalities and call sequence, FMU states, doStep guards. Nothing here knows which model it
- * is built with, except through model_vars.h (generated) and the hooks.
+ * causalities and call sequence, FMU states, doStep guards (mode, step size, communication point,
+ * finite inputs, finite outputs). Nothing here knows which model it is built with, except through
+ * model_vars.h (generated) and the hooks.
+ *
+ * Every refusal returns fmi2Error and logs why, in the words of the project's Python FMUs
+ * (fmu_common/slavebase.py, fmu_common/guards.py), which refuse the same calls.
  *
  * No globals are written: every instance owns its state.
  */
@@ -23,6 +27,10 @@
 #define MSG_LEN 512
 #define STATE_MAGIC "FMI2Stat"
 #define STATE_VERSION 1u
+/* A doStep's communication point may differ from the instance's time by this much, relative to
+ * the larger of |time| and the step size (fmu_common/guards.py: TIME_TOLERANCE): rounding of
+ * t0 + k*h, of a running sum or of integer nanoseconds, never a lost or repeated step. */
+#define TIME_TOLERANCE 1e-9
 
 /* ------------------------------------------------------------------ instance */
 
@@ -42,7 +50,7 @@ static const char *mode_name(int mode)
 /* What the layer itself keeps of an FMU state (the model keeps the rest in its ModelData). */
 typedef struct {
     int mode;
-    double time;
+    double time; /* the start time, then the end of the last successful doStep: where the next starts */
     char refused[MSG_LEN]; /* why exitInitializationMode refused, or "" */
 } LayerState;
 
@@ -293,6 +301,12 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
     (void)stopTime;
     CHECK_INSTANCE(c);
     if (c->s.mode != MODE_INSTANTIATED) return bad_mode(c, "fmi2SetupExperiment");
+    if (!isfinite(startTime)) {
+        char r[40];
+        fmi2_py_repr(startTime, r, sizeof r);
+        log_msg(c, fmi2Error, MODEL ": fmi2SetupExperiment: start time must be finite, got %s", r);
+        return fmi2Error;
+    }
     c->s.time = startTime;
     return fmi2OK;
 }
@@ -306,18 +320,33 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
     return fmi2OK;
 }
 
+static long non_finite_output(const Instance *c, double *value);
+
+/* Refuse to initialize (until fmi2Reset) for the reason in msg. */
+static fmi2Status refuse(Instance *c, const char *msg)
+{
+    snprintf(c->s.refused, sizeof c->s.refused, MODEL " refuses to initialize: %s", msg);
+    c->s.mode = MODE_ERROR;
+    log_msg(c, fmi2Error, "%s", c->s.refused);
+    return fmi2Error;
+}
+
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
 {
     Instance *c = (Instance *)comp;
-    char msg[MODEL_MSG_LEN];
+    char msg[MODEL_MSG_LEN], r[40];
+    double y;
+    long bad;
     CHECK_INSTANCE(c);
     if (c->s.mode != MODE_INIT) return bad_mode(c, "fmi2ExitInitializationMode");
     msg[0] = '\0';
-    if (model_exit_initialization(c->m, msg, sizeof msg) != 0) {
-        snprintf(c->s.refused, sizeof c->s.refused, MODEL " refuses to initialize: %s", msg);
-        c->s.mode = MODE_ERROR;
-        log_msg(c, fmi2Error, "%s", c->s.refused);
-        return fmi2Error;
+    save_model(c);
+    if (model_exit_initialization(c->m, msg, sizeof msg) != 0) return refuse(c, msg);
+    if ((bad = non_finite_output(c, &y)) >= 0) { /* initial outputs the model computed */
+        restore_model(c);
+        fmi2_py_repr(y, r, sizeof r);
+        snprintf(msg, sizeof msg, "output %s is %s", MODEL_VARS[bad].name, r);
+        return refuse(c, msg);
     }
     c->s.mode = MODE_STEP;
     log_msg(c, fmi2OK, MODEL ": initialized%s%s", msg[0] ? ", " : "", msg);
@@ -644,11 +673,30 @@ static long non_finite_input(const Instance *c, double *value)
     return -1;
 }
 
+/* The first non-finite Real output, or -1: no step (and no initialization) may end with one, as
+ * in the Python FMUs (a NaN or inf passed on with fmi2OK would only fail somewhere else). */
+static long non_finite_output(const Instance *c, double *value)
+{
+    fmi2ValueReference vr;
+    for (vr = 0; vr < MODEL_N_VARS; ++vr) {
+        if (MODEL_VARS[vr].causality != 'o' || MODEL_VARS[vr].type != 'R') continue;
+        if (model_get_real(c->m, vr, value) == 0 && !isfinite(*value)) return (long)vr;
+    }
+    return -1;
+}
+
+/* Is t the instance's time, within the rounding of TIME_TOLERANCE (fmu_common/guards.py: on_time)? */
+static int on_time(double t, double expected, double h)
+{
+    const double a = fabs(expected);
+    return fabs(t - expected) <= TIME_TOLERANCE * (a > h ? a : h);
+}
+
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     Instance *c = (Instance *)comp;
-    char r[40], msg[MODEL_MSG_LEN];
+    char r[40], r2[40], msg[MODEL_MSG_LEN];
     double u;
     long bad;
     (void)noSetFMUStatePriorToCurrentPoint;
@@ -663,6 +711,13 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
         log_msg(c, fmi2Error, MODEL ": step size must be > 0 s, got %s", r);
         return fmi2Error;
     }
+    if (!on_time(currentCommunicationPoint, c->s.time, communicationStepSize)) {
+        fmi2_py_repr(currentCommunicationPoint, r, sizeof r);
+        fmi2_py_repr(c->s.time, r2, sizeof r2);
+        log_msg(c, fmi2Error, MODEL ": fmi2DoStep from t = %s s, but the instance is at t = %s s (the end of the "
+                "last step, or the start time)", r, r2);
+        return fmi2Error;
+    }
     if ((bad = non_finite_input(c, &u)) >= 0) {
         fmi2_py_repr(u, r, sizeof r);
         log_msg(c, fmi2Error, MODEL ": input %s is %s at t = %g s", MODEL_VARS[bad].name, r,
@@ -674,6 +729,13 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     if (model_do_step(c->m, currentCommunicationPoint, communicationStepSize, msg, sizeof msg) != 0) {
         restore_model(c);
         log_msg(c, fmi2Error, MODEL ": %s", msg);
+        return fmi2Error;
+    }
+    if ((bad = non_finite_output(c, &u)) >= 0) {
+        restore_model(c);
+        fmi2_py_repr(u, r, sizeof r);
+        log_msg(c, fmi2Error, MODEL ": output %s is %s after the step at t = %g s", MODEL_VARS[bad].name, r,
+                currentCommunicationPoint);
         return fmi2Error;
     }
     c->s.time = currentCommunicationPoint + communicationStepSize;

@@ -21,7 +21,10 @@
  *   - ModelData is zeroed (padding included) before model_set_start_values, so FMU states and
  *     their serialized bytes are deterministic; it is copied with memcpy, so it must hold no
  *     pointers and nothing that lives outside it;
- *   - doStep is only passed a finite communication step size > 0 and finite Real inputs.
+ *   - doStep is only passed a finite communication step size > 0, the instance's time (the start
+ *     time, then the end of the last successful step, within rounding) and finite Real inputs;
+ *   - a doStep or fmi2ExitInitializationMode that leaves a Real output NaN or infinite is refused
+ *     (fmi2Error; the layer restores the ModelData of before the step).
  */
 #ifndef FMI2_MODEL_H
 #define FMI2_MODEL_H
