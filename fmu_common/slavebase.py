@@ -124,7 +124,7 @@ class SlaveBase(Fmi2Slave):
     # instance dict, and pythonfmu's own attributes with the slave's would exceed that.
     __slots__ = ("refused", "load_problem", "initialized", "terminated", "time", "inputs", "_entered",
                  "_input_names", "_input_index", "_input_vrs", "_n_connected", "_connected", "_output_index",
-                 "_output_vrs", "_output_names", "_flag_vr", "_flag_attr", "_step_saved")
+                 "_output_vrs", "_output_names", "_flag_vr", "_flag_attr", "_step_saved", "_fresh")
 
     author = "ts-pdc-cosim"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=3.0, step_size=1e-3)
@@ -155,6 +155,9 @@ class SlaveBase(Fmi2Slave):
         self._output_names: list[str] = []
         self._flag_vr: int | None = None
         self._flag_attr = ""
+        # The outputs a successful doStep checked, for the master's next read of all of them (handed
+        # out once; None after anything else that may change them: a set, a state, initialization).
+        self._fresh: list[float] | None = None
         names = self._changed_by_step()
         # what a step may change, by reference (a tuple of the attributes' objects)
         self._step_saved = attrgetter(*names) if len(names) > 1 else (
@@ -162,7 +165,11 @@ class SlaveBase(Fmi2Slave):
 
     # -- hooks ------------------------------------------------------------------------------------
     def output_values(self) -> list[float]:
-        """Every Real output, in the order they were added (a new list)."""
+        """Every Real output, in the order they were added (a new list).
+
+        They may change only in a doStep, a set, exitInitializationMode or setFMUstate: the list a
+        successful doStep checked is what the next read of all the outputs returns.
+        """
         return []
 
     def check(self) -> str | None:
@@ -371,6 +378,7 @@ class SlaveBase(Fmi2Slave):
         if self.initialized or self.refused or self.terminated:
             self._not_allowed("fmi2ExitInitializationMode")
             return
+        self._fresh = None
         try:
             problem = self.load_problem or self.check()
             if not problem:
@@ -412,8 +420,10 @@ class SlaveBase(Fmi2Slave):
                 return self.fail(f"{guards.non_finite_output(self._output_names, out)} after the step "
                                  f"at t = {current_time:g} s")
             self.time = current_time + step_size
+            self._fresh = out
             return True
         except Exception as e:  # noqa: BLE001 - never raise in a slave (module docstring)
+            self._fresh = None
             if saved is not None:
                 self._put_back(saved)
             self._internal_error(f"doStep at t = {_time_text(current_time)} s", e)
@@ -447,7 +457,11 @@ class SlaveBase(Fmi2Slave):
     def get_real(self, vrs: list[int]) -> list[float]:
         try:
             if vrs == self._output_vrs:
-                return self.output_values()
+                out = self._fresh
+                if out is None:
+                    return self.output_values()
+                self._fresh = None
+                return out
             index = self._output_index
             try:
                 values = self.output_values()
@@ -480,6 +494,7 @@ class SlaveBase(Fmi2Slave):
     def set_real(self, vrs: list[int], values: Sequence[float]) -> None:
         try:
             # same length: the list keeps its size
+            self._fresh = None
             if (vrs == self._input_vrs and len(values) == self._n_connected
                     and not (self.terminated or self.refused)):
                 self.inputs[self._connected] = values
@@ -544,6 +559,7 @@ class SlaveBase(Fmi2Slave):
             return []
 
     def _set(self, kind: type, vrs: Sequence[int], values: Sequence[Any]) -> None:
+        self._fresh = None
         label, convert, _ = _KINDS[kind]
         function = f"fmi2Set{label}"
         if len(values) != len(vrs):
@@ -604,6 +620,7 @@ class SlaveBase(Fmi2Slave):
             return {_INVALID: f"fmi2GetFMUstate failed: {_describe(e)}"}
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        self._fresh = None
         try:
             names = (*_BASE_STATE, *self.state_attributes)
             if not isinstance(state, dict) or _INVALID in state:

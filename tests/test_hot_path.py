@@ -305,3 +305,39 @@ def test_master_reports_the_loop_time(fmu_dir):
     outside = time.perf_counter() - t
     assert result.error is None
     assert 0.0 < result.loop_time_s < result.wall_time_s <= outside
+
+
+def test_the_outputs_checked_by_a_step_are_what_the_master_reads_next():
+    """doStep hands the outputs it checked to the next read of all of them (once): never stale."""
+    from fmu_common.slavebase import SlaveBase
+
+    class Feedthrough(SlaveBase):  # an output that follows its input without a step
+        state_attributes = ("n",)
+
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.n = 0
+            self.add_input("u", "input")
+            self.add_output("y", "3 u + steps")
+
+        def output_values(self):
+            return [3.0 * self.inputs[0] + self.n]
+
+        def step(self, t, h):
+            self.n += 1
+            return True
+
+    s = Feedthrough(instance_name="f", resources=None)
+    s.exit_initialization_mode()
+    s.set_real([0], [1.0])
+    assert s.do_step(0.0, 1e-3)
+    first = s.get_real([1])
+    assert first == [4.0] and s.get_real([1]) == [4.0] and s.get_real([1]) is not first  # handed out once
+    assert s.do_step(1e-3, 1e-3)
+    s.set_real([0], [2.0])  # after the step, before the read
+    assert s.get_real([1]) == [8.0]
+    assert s.do_step(2e-3, 1e-3)
+    state = s._get_fmu_state()
+    assert s.do_step(3e-3, 1e-3)
+    s._set_fmu_state(state)
+    assert s.get_real([1]) == [9.0]
