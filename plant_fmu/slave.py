@@ -62,8 +62,9 @@ class ArmPlant(SlaveBase):
         for name, v in self.opt.items():
             if not (math.isfinite(v) and v > 0.0):
                 return f"parameter {name} must be > 0, got {v!r}"
-        if self.fixed_substeps < 0:
-            return f"parameter fixed_substeps must be >= 0, got {self.fixed_substeps}"
+        if not 0 <= self.fixed_substeps <= integrator.MAX_ATTEMPTS:
+            return (f"parameter fixed_substeps must be in [0, {integrator.MAX_ATTEMPTS}], "
+                    f"got {self.fixed_substeps}")
         return None
 
     def start(self) -> None:

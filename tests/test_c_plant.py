@@ -296,7 +296,7 @@ def test_non_finite_input_is_an_error_and_leaves_the_state(component, plant_path
                                          ("v_s", 0.0), ("v_eps", 0.0), ("K_arm", math.nan), ("k_gb3", math.inf),
                                          ("theta_arm_0", math.inf), ("omega_gear_0", math.nan), ("rtol", 0.0),
                                          ("atol", math.nan), ("atol_omega", -1e-9), ("max_substep", -1e-3),
-                                         ("fixed_substeps", -1)])
+                                         ("fixed_substeps", -1), ("fixed_substeps", 2**31 - 1)])
 def test_non_physical_parameters_refuse_to_initialize(component, plant_path, c_plant_path, name, value):
     python = _python_message(component, plant_path, {name: value})
     plant = component(c_plant_path)  # created last: fmpy's logger proxy reports to the newest instance

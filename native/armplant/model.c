@@ -278,8 +278,8 @@ static int check_parameters(const ModelData *s, char *msg, size_t n)
             return 1;
         }
     }
-    if (s->fixed_substeps < 0) {
-        snprintf(msg, n, "parameter fixed_substeps must be >= 0, got %d", (int)s->fixed_substeps);
+    if (s->fixed_substeps < 0 || s->fixed_substeps > MAX_ATTEMPTS) {
+        snprintf(msg, n, "parameter fixed_substeps must be in [0, %d], got %d", MAX_ATTEMPTS, (int)s->fixed_substeps);
         return 1;
     }
     return 0;
