@@ -107,7 +107,9 @@ def run_scenario(system, scenario: Scenario, t_end: float, step: float, controll
     """Co-simulate one scenario in a child process (an FMU that crashes, hangs for ``step_timeout``
     s or returns fmi2Fatal ends that run only); the trajectory lands in ``csv_path``. Returns the
     master's Result, or the reason the system was refused before any step. SIGINT, SIGTERM and
-    SIGHUP stop the child and raise :class:`~cosim.master.isolated.Interrupted`."""
+    SIGHUP stop the child and raise :class:`~cosim.master.isolated.Interrupted`. A hang is stopped
+    after ``max_wall_s`` at the latest: the wall-time budget of a run bounds its silence too."""
+    step_timeout = min(step_timeout, max_wall_s) if step_timeout else max_wall_s
     start = scenario.start_values()
     start["controller"].update(controller_values)
     try:
