@@ -54,3 +54,25 @@ def test_bad_design_files_are_refused_in_one_line(design_file, tmp_path):
         assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error:"), (label, r.stderr)
         assert fragment in lines[0], (label, lines[0])
         assert not (tmp_path / "out" / "TSPDCController.fmu").exists()
+
+
+def test_concurrent_builds_into_one_folder_wait_and_a_reader_never_sees_half_an_fmu(design_file, tmp_path):
+    import time
+    import zipfile
+
+    out = tmp_path / "fmus"
+    procs = [subprocess.Popen([sys.executable, "-m", "cosim", "build", "--design", str(design_file), "--out", str(out)],
+                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    seen = 0
+    while any(p.poll() is None for p in procs):
+        for fmu in out.glob("*.fmu"):  # every name that exists is a whole archive
+            with zipfile.ZipFile(fmu) as z:
+                assert z.testzip() is None
+            seen += 1
+        time.sleep(0.02)
+    for p in procs:
+        _, err = p.communicate()
+        assert p.returncode == 0 and "Traceback" not in err, err
+    assert seen > 0
+    assert sorted(f.name for f in out.iterdir()) == [".lock", "ArmPlant.fmu", "TSPDCController.fmu"]
