@@ -40,6 +40,7 @@ BAD = {
     "--reference": ["@missing.csv", "@binary.bin", "@notime.csv", "@negtime.csv", "@decreasing.csv",
                     "@nanvalue.csv", "@empty.csv"],
     "--ordering": ["zigzag"],
+    "--step-timeout": ["-1", "nan", "inf", "1e308"],
     "--tau-max": ["-1", "nan", "1e308"],
     "--max-wall": ["0", "-1", "nan"],
     "--lqr-alpha": ["-1", "nan", "1e308"],
@@ -53,7 +54,7 @@ COMMANDS = {
     "design": DESIGN,
     "build": DESIGN,
     "simulate": [*DESIGN, "--t-end"],
-    "run": [*DESIGN, "--step", "--t-end", "--set", "--reference", "--ordering"],
+    "run": [*DESIGN, "--step", "--t-end", "--set", "--reference", "--ordering", "--step-timeout"],
     "compare": [*DESIGN, "--step", "--t-end", "--tau-max", "--max-wall", "--lqr-alpha", "--lqr-r", "--lqr-q",
                 "--steps"],
 }

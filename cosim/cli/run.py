@@ -94,9 +94,7 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say) -> i
     from cosim.master.rows import RowFile
     from cosim.master.system import SystemError_
 
-    timeout = args.step_timeout
-    if not (math.isfinite(timeout) and timeout >= 0):
-        raise CLIError(f"--step-timeout must be >= 0 s (0 = none), got {timeout:g}")
+    timeout = args.step_timeout  # checked by check_request
     out = Path(args.out)
     theta_ref = start.get("controller", {}).get("theta_ref", 0.0)
     progress = Progress(not args.quiet)
@@ -196,6 +194,7 @@ def check_request(args):
     """Everything about the request that can be checked before a design or a build:
     ``(start values, reference table or None)``; CLIError with one line otherwise."""
     validate.steps(args.step, args.t_end)
+    validate.number_in("--step-timeout", args.step_timeout, 0.0, 1e6, "s (0 = wait for ever)")
     validate.writable_folder("--out", args.out)
     if args.no_build:
         validate.readable_folder("--fmus", args.fmus)
