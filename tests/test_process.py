@@ -437,6 +437,7 @@ def test_compare_with_a_crashing_fmu_leaves_no_folder(case, compare_fmus):
 
 def test_a_bad_step_timeout_is_refused_in_one_line(case):
     r = case.run("--t-end", "0.1", "--step-timeout", "-1")
-    assert r.returncode == 2 and _lines(r.stderr) == ["error: --step-timeout must be in [0, 1e+06] s (0 = wait for ever), got -1.0"]
+    assert r.returncode == 2
+    assert _lines(r.stderr) == ["error: --step-timeout must be in [0, 1e+06] s (0 = wait for ever), got -1.0"]
     case.assert_previous_kept()
     case.assert_nothing_left()
