@@ -110,7 +110,7 @@ def cmd_compare(args) -> int:
     for v in q:
         validate.number_in("--lqr-q weights", v, 0.0, 1e12)
     validate.writable_folder("--out", args.out)
-    if not args.design:
+    if args.fmus and not args.design:  # no design is made, so nothing else checks the design options
         validate.design_options(args)
     scs = scenarios(steps)
     out = Path(args.out)

@@ -22,8 +22,8 @@ def make_design(args, progress=print):
     from control_design.synthesis import max_alpha, solver_problem, synthesize
     from control_design.tsmodel import Region, build_ts_model
 
-    check_design_options(args)
     params = load_params(args.params)
+    check_design_options(args, params)
     try:
         region = Region(args.delta_max, args.omega_max)
         options = DesignOptions(alpha=args.alpha, mu=None if args.mu == 0 else args.mu, x0=parse_x0(args.x0),

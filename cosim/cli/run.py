@@ -202,8 +202,7 @@ def check_request(args):
         validate.writable_folder("--fmus", args.fmus)
     start = parse_sets(args.set)  # applied after the system's parameter bindings (the paper's scenario by default)
     reference = read_reference(args.reference) if args.reference else None
-    if not (args.design or args.controller or args.system or args.no_build):
-        validate.design_options(args)
+    # the design options are checked where a design is made, which is before anything is built
     return start, reference
 
 

@@ -121,8 +121,9 @@ def readable_folder(option: str, path: str | Path) -> Path:
     return path
 
 
-def design_options(args) -> None:
-    """The design options of :func:`cosim.cli.design_args.add_design_arguments`, before any design."""
+def design_options(args, params=None) -> None:
+    """The design options of :func:`cosim.cli.design_args.add_design_arguments`, before any design;
+    ``params`` are the plant parameters of ``--params`` if already read (else read here)."""
     number_in("--alpha", args.alpha, 0.0, ALPHA_MAX, "1/s")
     if args.mu != 0:
         number_in("--mu", args.mu, *MU_RANGE, "N.m (0 = no bound)")
@@ -136,6 +137,6 @@ def design_options(args) -> None:
     if getattr(args, "params", None) is not None:
         from control_design.tsmodel import design_range_problem
 
-        problem = design_range_problem(load_params(args.params))
+        problem = design_range_problem(params if params is not None else load_params(args.params))
         if problem:
             raise CLIError(f"--params {args.params}: {problem}")
