@@ -31,6 +31,9 @@ ALLOWED = {
     "control_design": ({"atomicio", "plant_fmu", "controller_fmu"}, {"numpy", "scipy", "cvxpy"}),
     "cosim.master": ({"atomicio"}, {"fmpy", "numpy", "libcosimpy"}),
     "cosim.build": (RUNTIME | {"atomicio"}, {"fmpy", "numpy", "pythonfmu"}),
+    # documentation and reference results of built FMUs: runs them with the master, plots with matplotlib
+    "cosim.build.fmudoc": ({"atomicio", "control_design.scenario", "cosim.build", "cosim.master"},
+                           {"fmpy", "numpy", "matplotlib"}),
     "cosim.check": ({"atomicio", "cosim.master"}, {"fmpy", "numpy"}),
     "cosim.analysis": ({"atomicio", "cosim.master", "control_design", "plant_fmu", "controller_fmu"},
                        {"numpy", "scipy", "matplotlib"}),

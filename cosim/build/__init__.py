@@ -1,8 +1,11 @@
 """Making the FMUs: the pythonfmu builds (plant, T–S and linear controllers), the native C
-builds, and the interface tables of the docs generated from the built FMUs.
+builds, the interface tables of the docs generated from the built FMUs, and the documentation
+and reference result each FMU ships.
 
 Host-side code. May import the runtime packages (whose sources it bundles), fmpy (headers,
 model descriptions) and ``control_design``; never the master, the checker, analysis or the CLI.
+The exception is :mod:`cosim.build.fmudoc` (each FMU's documentation/ and reference result), which
+runs the built FMUs with the master (``cosim.master``) and plots with matplotlib.
 """
 
 
