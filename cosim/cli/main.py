@@ -68,6 +68,8 @@ def cmd_build(args) -> int:
     from cosim.build.pythonfmus import build_controller, build_plant
 
     out = validate.writable_folder("--out", args.out)
+    if args.cross_check:
+        validate.writable_folder("--cross-check", args.cross_check)
     design = design_from_args(args)
     try:
         with fmu_folder_lock(out):
@@ -79,9 +81,30 @@ def cmd_build(args) -> int:
                 from cosim.build.native import build_c_plant
 
                 print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
+            _document(out, plant, controller, args.cross_check)
     except OSError as e:
         raise CLIError(f"cannot write the FMUs into {out}: {e.strerror or e}") from None
     return 0
+
+
+def _document(out, plant, controller, cross_check: str | None) -> None:
+    """Give every FMU in ``out`` its documentation/ and reference result; lay them out for the FMI
+    cross-check into ``cross_check`` when given, and validate that folder with fmpy."""
+    from pathlib import Path
+
+    from cosim.build.fmudoc import document_fmus, validate_cross_check, write_cross_check
+
+    fmus = sorted(Path(out).glob("*.fmu"))
+    for d in document_fmus(fmus, plant, controller):
+        print(f"documented {d.path} (+{(d.size_after - d.size_before) / 1024:.0f} kB: documentation/index.html, "
+              f"the reference result and its plot)")
+    if cross_check:
+        folders = write_cross_check(fmus, cross_check)
+        n, problems = validate_cross_check(cross_check)
+        if problems:
+            raise CLIError(f"the cross-check folder {cross_check} fails fmpy's validation: {problems[0]}")
+        print(f"wrote {len(folders)} FMUs into {cross_check}/fmus/ (fmpy's cross-check validation: "
+              f"{n} FMUs, no problem)")
 
 
 def cmd_check(args) -> int:
@@ -120,6 +143,10 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", default="fmus", help="output folder (default fmus/)")
     p.add_argument("--c-plant", action="store_true",
                    help="also compile ArmPlantC.fmu, the plant in C (needs cmake and a C compiler)")
+    p.add_argument("--cross-check", metavar="DIR",
+                   help="also lay the FMUs out in DIR as the FMI cross-check repository expects "
+                   "(fmus/2.0/cs/<platform>/ts-pdc-cosim/<version>/<Model>/ with <Model>.fmu, _ref.csv, _ref.opt, "
+                   "_in.csv and a ReadMe.md) and check DIR with fmpy's cross-check validation")
     add_design_arguments(p)
     p.set_defaults(func=cmd_build)
 
