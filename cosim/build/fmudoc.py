@@ -264,14 +264,16 @@ def plot_png(ref: Reference, units: dict[str, str]) -> bytes:
     for kind, series in (("output", ref.outputs), ("input", ref.inputs)):
         for n in series:
             groups.setdefault((kind, units.get(n) or "1"), []).append(n)
-    fig = Figure(figsize=(7.0, 1.9 * len(groups) + 0.6), dpi=80, layout="constrained")
+    height = 1.9 * len(groups) + 0.6
+    fig = Figure(figsize=(7.0, height), dpi=80)  # fixed margins: constrained layout costs seconds a plot
+    fig.subplots_adjust(left=0.12, right=0.97, top=1 - 0.45 / height, bottom=0.45 / height, hspace=0.15)
     axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
     for ax, ((kind, unit), names) in zip(axes, groups.items()):
         for n in names:
             ax.plot(ref.time, (ref.outputs if kind == "output" else ref.inputs)[n], lw=1.0, label=n)
         ax.set_ylabel(f"{kind}s [{unit}]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=min(len(names), 5), loc="best")
+        ax.legend(fontsize=7, ncol=min(len(names), 5), loc="upper right")  # "best" searches: slow
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{ref.model}: reference result", fontsize=10)
     buf = io.BytesIO()
