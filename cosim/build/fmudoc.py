@@ -447,6 +447,7 @@ def readme_text(fmu: str | Path) -> str:
         page = z.read(f"{DOC_DIR}/index.html").decode()
     source = page.split("<h2>Reference result</h2>", 1)[-1].split("</p>", 1)[0]
     source = html.unescape(source.replace("<p>", "").split(" The files of", 1)[0]).strip()
+    source = source[:1].lower() + source[1:]
     inputs = f"`{name}_in.csv` holds its inputs at every communication point; " if f"{name}_in.csv" in files else ""
     return (f"# {md.modelName}\n\n{md.description or ''}\n\n"
             f"Exported by {TOOL_NAME} {tool_version()} ({md.generationTool}), FMI {md.fmiVersion} co-simulation, "
