@@ -28,10 +28,11 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "run", help="the main job: co-simulate plant and controller FMUs, write results and plots",
         description="Co-simulate the plant and controller FMUs with a fixed-step fmpy master. By default: "
-        "design the default controller, build both FMUs into fmus/, write fmus/SystemStructure.ssd, run the "
+        "design the default controller, build both FMUs into fmus/, write fmus/SystemStructure.ssd and .ssp, run the "
         "paper's scenario (arm at 2 deg, 0-3 s) and write trajectory.csv, summary.json and plots into results/.")
     g = p.add_argument_group("system")
-    g.add_argument("--system", help="SSP 1.0 SystemStructure.ssd (or .ssp) naming the components and connections")
+    g.add_argument("--system", help="SSP 1.0 system: a SystemStructure.ssd (sources relative to it) or a "
+                   "self-contained .ssp archive (SSD and resources/) naming the components and connections")
     g.add_argument("--plant", help="use this FMU as the plant (same interface as ArmPlant)")
     g.add_argument("--controller", help="use this FMU as the controller (same interface as TSPDCController)")
     g.add_argument("--fmus", default="fmus", help="folder of the default FMUs (default fmus/)")
@@ -319,6 +320,7 @@ def assemble(args, say=print):
         loop_problem,
         read_system,
         write_ssd,
+        write_ssp,
     )
 
     def refuse(problems: list[str]) -> None:
@@ -350,8 +352,11 @@ def assemble(args, say=print):
             given = [f"--{role} {p}" for role, p in (("plant", args.plant), ("controller", args.controller)) if p]
             raise CLIError(f"{' with '.join(given) or f'the FMUs in {fmus}'}: {open_loop}")
         if not args.plant and not args.controller:
-            ssd = write_ssd(system, fmus / "SystemStructure.ssd")
-            say(f"wrote {ssd}")
+            # the .ssd next to the FMUs it names, and the same system as a self-contained .ssp
+            # (SSD + resources/) that fmpy.ssp, libcosim and --system read (docs/cosim.md)
+            ssd = write_ssd(system, fmus / "SystemStructure.ssd", stop_time=args.t_end)
+            ssp = write_ssp(system, fmus / "SystemStructure.ssp", stop_time=args.t_end)
+            say(f"wrote {ssd} and {ssp}")
         return system
     replaced = dict(system.components)
     for role, path in (("plant", args.plant), ("controller", args.controller)):

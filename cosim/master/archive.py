@@ -188,6 +188,43 @@ def extract_fmu(path: str | Path, dest: str | Path,
     return dest
 
 
+def extract_zip(path: str | Path, dest: str | Path) -> Path:
+    """Extract a zip archive that is not itself an FMU (an SSP ``.ssp``) into ``dest`` and return ``dest``.
+
+    The archive rules of :func:`inspect` (names, links, members, sizes, ratio, then every CRC)
+    apply as to an FMU, before anything is written; the FMU rules (modelDescription, binary) do
+    not: the FMUs inside are inspected as components. Every member is written, none over an
+    existing file; any problem raises :class:`ArchiveError` (one line each, naming the archive)
+    and leaves nothing behind.
+    """
+    path, dest = Path(path), Path(dest)
+    problems = _file_problems(path)
+    if problems and problems[0].rule == "zip":
+        problems = [Problem("zip", "not a zip archive")]
+    if problems:
+        raise ArchiveError([f"{path}: {p.text}" for p in problems])
+    written: list[Path] = []
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+            problems = _directory_problems(infos) or _data_problems(zf, infos)
+            if problems:
+                raise ArchiveError([f"{path}: {p.text}" for p in problems])
+            if not dest.exists():
+                dest.mkdir(parents=True)
+                written.append(dest)
+            root = os.path.realpath(dest)
+            for info in infos:
+                _extract_member(zf, info, dest, root, written)
+    except ArchiveError:
+        _remove(written)
+        raise
+    except (*_CORRUPT, OSError) as e:
+        _remove(written)
+        raise ArchiveError([f"{path}: cannot extract into {dest}: {e}"]) from None
+    return dest
+
+
 # -- the stages ------------------------------------------------------------------------------------
 
 
