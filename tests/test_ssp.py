@@ -318,3 +318,32 @@ def test_bad_archives_are_refused_with_one_line(ssp, tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert r.stderr.startswith("error: ") and "component plant: resources/ArmPlant.fmu" in r.stderr
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_cosim_run_writes_the_ssp_and_it_runs_elsewhere(fmu_dir, tmp_path, in_process):
+    """The default pair's assembly (what `cosim run` does before it runs) writes
+    fmus/SystemStructure.ssp; moved away from the FMUs, the archive gives the same run as the
+    module's (which ran an archive written by write_ssp), to the last bit."""
+    from cosim.cli.main import build_parser
+    from cosim.cli.run import assemble
+
+    work = tmp_path / "fmus"
+    work.mkdir()
+    for name in ("ArmPlant.fmu", "TSPDCController.fmu"):
+        (work / name).write_bytes((fmu_dir / name).read_bytes())
+    args = build_parser().parse_args(["run", "--fmus", str(work), "--no-build", "--t-end", str(T_END)])
+    said = []
+    assemble(args, say=said.append)
+    assert said == [f"wrote {work / SSD_NAME} and {work / 'SystemStructure.ssp'}"]
+    moved = tmp_path / "elsewhere" / "arm.ssp"
+    moved.parent.mkdir()
+    (work / "SystemStructure.ssp").rename(moved)
+    with zipfile.ZipFile(moved) as z:
+        stop = etree.fromstring(z.read(SSD_NAME)).find("ssd:DefaultExperiment", NS).get("stopTime")
+    assert float(stop) == T_END
+    system = read_system(moved)
+    assert system.parameters == {c: dict(v) for c, v in PAPER_START.items()}
+    assert all(p.is_file() and moved.parent not in p.parents for p in system.components.values())
+    again = run(system, 0.1, H, "jacobi")
+    np.testing.assert_array_equal(again.column("plant.theta_arm"),
+                                  in_process.column("plant.theta_arm")[:len(again.rows)])

@@ -114,8 +114,9 @@ def run_libcosim(ssd_path: str | Path, t_end: float, step: float,
     ----------
     ssd_path : str or Path
         A ``SystemStructure.ssd`` (any file name) or the folder holding one, as written by
-        :func:`cosim.master.system.write_ssd`; component sources are resolved by libcosim relative
-        to it.
+        :func:`cosim.master.system.write_ssd`, or an ``.ssp`` archive as written by
+        :func:`cosim.master.system.write_ssp` (libcosim unpacks it itself); component sources are
+        resolved by libcosim relative to the SSD.
     t_end : float
         End time (s); the run makes ``round(t_end / step)`` steps from t = 0.
     step : float

@@ -1,7 +1,8 @@
 """System description of a co-simulation: components, connections, parameters.
 
-Read from and written to SSP 1.0 ``SystemStructure.ssd`` files (fmpy's reader, with
-schema validation), and checked before any FMU is instantiated: each component's archive
+Read from and written to SSP 1.0 ``SystemStructure.ssd`` files and self-contained ``.ssp``
+archives (fmpy's reader, with schema validation; the layout and the parameter bindings in
+docs/cosim.md, "SSP files"), and checked before any FMU is instantiated: each component's archive
 against the rules of :mod:`cosim.master.archive`, the connections and parameters against
 the components' modelDescriptions (:func:`check_system`), and a system connected by name
 against the connections the plant-controller loop needs (:func:`missing_connections`).
