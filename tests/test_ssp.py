@@ -309,6 +309,10 @@ def test_bad_archives_are_refused_with_one_line(ssp, tmp_path):
     conflict = ssd_text.replace('<ssv:Real value="0.03490658503988659"', '<ssv:Real value="0.5"')
     cases["is bound to 0.5 and to 0.03490658503988659"] = \
         _rewrite(ssp, tmp_path / "conflict.ssp", replace={SSD_NAME: conflict.encode()})
+    bomb = ssd_text.replace("<ssd:SystemStructureDescription", '<!DOCTYPE x [<!ENTITY a "aaaa">]>'
+                            "<ssd:SystemStructureDescription", 1)
+    cases["SystemStructure.ssd declares a DOCTYPE"] = \
+        _rewrite(ssp, tmp_path / "doctype.ssp", replace={SSD_NAME: bomb.encode()})
     for expected, path in cases.items():
         with pytest.raises(SystemError_) as e:
             read_system(path, extract_to=tmp_path / f"x-{path.stem}")

@@ -16,6 +16,7 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
+from xml.parsers import expat
 
 from fmpy import read_model_description
 
@@ -376,13 +377,36 @@ def _extract_ssp(path: Path, folder: Path | None) -> Path:
     return folder
 
 
+class _Doctype(Exception):
+    pass
+
+
+def _doctype_problem(ssd_file: Path) -> str | None:
+    """Why the SSD may not be parsed (a DOCTYPE: nothing SSP needs, and the door to entity
+    expansion; the rule :mod:`cosim.master.archive` applies to a modelDescription), or None."""
+    def refuse(*_args) -> None:
+        raise _Doctype
+
+    guard = expat.ParserCreate()
+    guard.StartDoctypeDeclHandler = refuse
+    guard.EntityDeclHandler = refuse
+    try:
+        with open(ssd_file, "rb") as f:
+            guard.ParseFile(f)
+    except _Doctype:
+        return f"{ssd_file.name} declares a DOCTYPE (not accepted)"
+    except (expat.ExpatError, OSError):
+        pass  # reported by fmpy's reader, with its words
+    return None
+
+
 def read_system(path: str | Path, extract_to: str | Path | None = None) -> System:
     """Read an .ssd file or a self-contained .ssp archive holding SystemStructure.ssd.
 
     An ``.ssd``'s component sources are relative to its folder. An ``.ssp`` (any zip archive)
     is extracted, under the archive rules of :mod:`cosim.master.archive`, into ``extract_to``
-    (a folder that must not exist yet) or else into a temporary folder removed when the
-    process exits; its components must be files inside the archive. Parameters come from the
+    (created if absent; no file there is overwritten) or else into a temporary folder removed
+    when the process exits; its components must be files inside the archive. Parameters come from the
     components' bindings (inline or a ``source`` .ssv) and from system-level bindings
     (qualified names ``component.variable``); a value bound twice must agree.
 
@@ -401,6 +425,9 @@ def read_system(path: str | Path, extract_to: str | Path | None = None) -> Syste
             raise SystemError_(f"{path}: no {SSD_NAME} at the top of the archive (an SSP keeps its system there)")
     else:
         base = path.parent
+    doctype = _doctype_problem(base / SSD_NAME if is_archive else path)
+    if doctype:
+        raise SystemError_(f"{path}: {doctype}")
     try:
         if is_archive:
             ssd = read_ssd(str(path))
