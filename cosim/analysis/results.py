@@ -27,6 +27,7 @@ import numpy as np
 
 from atomicio.files import atomic_write_text
 from cosim.analysis.metrics import settling_time, summarize
+from cosim.master import trajectory
 from cosim.master.isolated import deferred_signals
 from cosim.master.loop import Result
 from cosim.master.rows import RowFile, write_csv
@@ -198,11 +199,21 @@ def staging(out: Path) -> Iterator[Path]:
         shutil.rmtree(stage, ignore_errors=True)
 
 
+def write_trajectory(path: Path, rows: RowFile, layout: trajectory.Layout | None = None) -> Path:
+    """trajectory.csv from the master's rows: with ``layout`` (:mod:`cosim.master.trajectory`:
+    one column per signal, inputs at the row of the step they acted on, Booleans 0/1, the
+    columns and rows asked for), else the master's rows as they are."""
+    if layout is None:
+        return write_csv(path, rows.columns, rows.blocks())
+    return trajectory.write(path, layout, rows.blocks(), len(rows))
+
+
 def write_result(stage: Path, result: Result, rows: RowFile, theta_ref: float = 0.0,
-                 title: str = "") -> tuple[list[str], dict]:
-    """Write trajectory.csv, summary.json and the plots of a complete run into ``stage``; returns
-    the names written and the summary."""
-    write_csv(stage / "trajectory.csv", rows.columns, rows.blocks())
+                 title: str = "", layout: trajectory.Layout | None = None) -> tuple[list[str], dict]:
+    """Write trajectory.csv (:func:`write_trajectory`), summary.json and the plots of a complete
+    run into ``stage``; returns the names written and the summary. The summary and plots are
+    computed from every row of the master, whatever ``layout`` selects."""
+    write_trajectory(stage / "trajectory.csv", rows, layout)
     plots = plot_result(result, stage, title=title, theta_ref=theta_ref, rows=rows)
     summary = run_summary(result, theta_ref=theta_ref, rows=rows)
     write_summary(summary, stage / "summary.json")
@@ -225,12 +236,12 @@ def commit_result(stage: Path, out: Path, names: list[str]) -> None:
 
 
 def keep_failed_run(stage: Path, out: Path, result: Result, rows: RowFile, why: str,
-                    theta_ref: float = 0.0) -> tuple[Path | None, str]:
+                    theta_ref: float = 0.0, layout: trajectory.Layout | None = None) -> tuple[Path | None, str]:
     """Put a failed or interrupted run beside the result in ``out``: ``failed-run/`` with
     trajectory.partial.csv (the rows computed), summary.partial.json and error.txt, replacing an
     older one. Returns the folder (None when nothing could be written) and a note on what is in it.
     A write error (a full disk) drops the trajectory, then everything; the result in ``out`` is
-    never touched."""
+    never touched. ``layout`` as in :func:`write_trajectory`."""
     folder = stage / FAILED_RUN
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir()
@@ -241,7 +252,7 @@ def keep_failed_run(stage: Path, out: Path, result: Result, rows: RowFile, why: 
     note = f"this run's partial trajectory ({where}) and its error are"
     try:
         if rows.columns:
-            write_csv(folder / "trajectory.partial.csv", rows.columns, rows.blocks())
+            write_trajectory(folder / "trajectory.partial.csv", rows, layout)
         write_summary(run_summary(result, theta_ref=theta_ref, rows=rows), folder / "summary.partial.json")
         atomic_write_text(folder / "error.txt", text)
     except OSError as e:

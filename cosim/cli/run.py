@@ -53,6 +53,12 @@ def add_parser(subparsers) -> None:
     g.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
                    help=f"stop the run as hung when no new row came for SECONDS (default {DEFAULT_STEP_TIMEOUT:g}; "
                    "0 = wait for ever)")
+    g = p.add_argument_group("trajectory.csv (docs/cosim.md; summary.json and the plots always use every step)")
+    g.add_argument("--output", nargs="+", metavar="VAR",
+                   help="write only these columns after time, e.g. plant.theta_arm controller.tau_in "
+                   "(a bare name such as theta_arm is the output of that name)")
+    g.add_argument("--output-interval", type=float, metavar="DT",
+                   help="a row every DT s (a whole multiple of --step) and at --t-end; default every step")
     g.add_argument("--quiet", action="store_true", help="print only warnings and errors")
     add_design_arguments(p)
     p.set_defaults(func=cmd_run)
@@ -74,18 +80,36 @@ def cmd_run(args) -> int:
         if w:
             warnings.append(w)
             print(f"warning: {w}", file=sys.stderr)
+    layout = trajectory_layout(args, system, schedule)
     say(f"co-simulating {', '.join(f'{n} = {p.name}' for n, p in system.components.items())}: "
         f"{args.t_end:g} s at h = {args.step:g} s, {args.ordering}")
-    return run_into(args, system, start, schedule, warnings, say)
+    return run_into(args, system, start, schedule, warnings, say, layout=layout)
 
 
-def run_into(args, system, start: dict, schedule, warnings: list[str], say) -> int:
+def trajectory_layout(args, system, schedule):
+    """trajectory.csv's layout (:mod:`cosim.master.trajectory`) of this run, with --output and
+    --output-interval checked against it before anything runs (CLIError: one line)."""
+    from cosim.master import trajectory
+
+    columns = trajectory.master_columns(system, schedule.targets if schedule is not None else ())
+    layout = trajectory.layout(columns, system, args.ordering)
+    try:
+        if args.output:
+            trajectory.select(layout, args.output)
+        trajectory.with_interval(layout, args.output_interval, args.step)
+    except trajectory.LayoutError as e:
+        raise CLIError(str(e)) from None
+    return layout
+
+
+def run_into(args, system, start: dict, schedule, warnings: list[str], say, layout=None) -> int:
     """Run ``system`` in a child process and replace the result in ``--out`` once it is complete.
 
     The run holds a lock on --out (a second run into it is refused, exit 2) and writes into a
     staging folder there; the previous result stays as it was until the new one is complete,
     and is kept when the run fails (exit 1) or is interrupted (SIGINT 130, SIGTERM 143, SIGHUP
-    129): that run's partial trajectory and its error go to --out/failed-run/.
+    129): that run's partial trajectory and its error go to --out/failed-run/. ``layout``: the
+    trajectory's (:func:`trajectory_layout`); None writes the master's rows as they are.
     """
     from atomicio.files import LockBusy, locked
     from cosim.analysis import results as res
@@ -100,11 +124,21 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say) -> i
     progress = Progress(not args.quiet)
     result = Result([], [], args.ordering, args.step)
 
+    def final(rows: RowFile):
+        """The layout trajectory.csv is written with, from the rows of this run (--output and
+        --output-interval were checked before the run)."""
+        if layout is None:
+            return None
+        from cosim.master import trajectory
+
+        return trajectory.final(layout, rows.blocks(), args.output, args.output_interval, args.step)
+
     def failed(stage: Path, rows: RowFile, why: str) -> str:
         """Keep the failed run beside the result; the sentence saying where everything is."""
         kept = _kept(out)
         try:
-            folder, note = res.keep_failed_run(stage, out, result, rows, why, theta_ref=theta_ref)
+            folder, note = res.keep_failed_run(stage, out, result, rows, why, theta_ref=theta_ref,
+                                               layout=final(rows))
         except OSError as e:
             return f"{kept}; nothing of this run could be kept ({e.strerror or e})"
         return f"{kept}; {note} in {folder}/" if folder else f"{kept}; {note}"
@@ -135,7 +169,8 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say) -> i
             committed = False
             try:
                 names, summary = res.write_result(stage, result, rows, theta_ref=theta_ref,
-                                                  title=f"{args.ordering}, h = {args.step:g} s")
+                                                  title=f"{args.ordering}, h = {args.step:g} s",
+                                                  layout=final(rows))
                 with deferred_signals():  # a signal now is taken once the result is in place
                     res.commit_result(stage, out, names)
                     committed = True
@@ -195,6 +230,14 @@ def check_request(args):
     ``(start values, reference table or None)``; CLIError with one line otherwise."""
     validate.steps(args.step, args.t_end)
     validate.number_in("--step-timeout", args.step_timeout, 0.0, 1e6, "s (0 = wait for ever)")
+    if args.output_interval is not None:
+        validate.number_in("--output-interval", args.output_interval, args.step, args.t_end, "s")
+        from cosim.master.trajectory import LayoutError, interval_steps
+
+        try:
+            interval_steps(args.output_interval, args.step)
+        except LayoutError as e:
+            raise CLIError(str(e)) from None
     validate.writable_folder("--out", args.out)
     if args.no_build:
         validate.readable_folder("--fmus", args.fmus)
@@ -349,7 +392,7 @@ def assemble(args, say=print):
         if open_loop:
             given = [f"--{role} {p}" for role, p in (("plant", args.plant), ("controller", args.controller)) if p]
             raise CLIError(f"{' with '.join(given) or f'the FMUs in {fmus}'}: {open_loop}")
-        if not args.plant and not args.controller:
+        if not args.plant and not args.controller and not args.no_build:  # --no-build writes nothing in --fmus
             ssd = write_ssd(system, fmus / "SystemStructure.ssd")
             say(f"wrote {ssd}")
         return system
