@@ -238,7 +238,8 @@ def test_cosim_run_writes_consistent_results(fmu_dir, tmp_path):
     assert header.startswith('"time","controller.') and '"plant.theta_arm"' in header
     data = np.genfromtxt(res / "trajectory.csv", delimiter=",", names=True, deletechars="")
     summary = json.loads((res / "summary.json").read_text())
-    assert summary["peak_torque_Nm"] == pytest.approx(np.abs(data["plant.tau_in"]).max(), rel=1e-12)
+    # the held torque is controller.tau_in's column (plant.tau_in equals it: docs/cosim.md)
+    assert summary["peak_torque_Nm"] == pytest.approx(np.abs(data["controller.tau_in"]).max(), rel=1e-12)
     assert summary["peak_arm_velocity_rad_s"] == pytest.approx(np.abs(data["plant.omega_arm"]).max(), rel=1e-12)
     assert summary["settling_time_s"] < 1.5 and summary["peak_torque_Nm"] <= 10.0
     assert summary["ordering"] == "gauss-seidel" and summary["macro_step_s"] == 1e-3 and summary["steps"] == 3000
@@ -274,7 +275,7 @@ def test_the_written_ssd_reproduces_the_default_run(fmu_dir, tmp_path):
     """`cosim run` writes SystemStructure.ssd with the paper's scenario; `--system` on it gives the same run."""
     work = tmp_path / "fmus"
     shutil.copytree(fmu_dir, work)
-    first = cosim_cli("run", "--fmus", work, "--no-build", "--out", tmp_path / "a", "--quiet", cwd=tmp_path)
+    first = cosim_cli("run", "--fmus", work, "--out", tmp_path / "a", "--quiet", cwd=tmp_path)  # --no-build writes none
     assert first.returncode == 0, first.stderr
     ssd = read_system(work / "SystemStructure.ssd")
     assert ssd.parameters == {"plant": {"theta_arm_0": math.radians(2.0)}}

@@ -44,7 +44,8 @@ def test_a_reference_with_a_byte_order_mark_is_read(fmu_dir, tmp_path):
     with open(tmp_path / "r" / "trajectory.csv", newline="") as f:
         rows = list(csv.reader(f))
     col = rows[0].index("controller.theta_ref")
-    assert [float(r[col]) for r in rows[1:]][:7] == [0.0] * 5 + [0.1] * 2
+    # the set-point held over [0.005, 0.006] is at the row of 0.006, the end of the step it acted on
+    assert [float(r[col]) for r in rows[1:]][:8] == [0.0] * 6 + [0.1] * 2
 
 
 @pytest.mark.parametrize("column, why", [("plant.tau_in", "fed by a connection"), ("tau_in", "fed by a connection"),
