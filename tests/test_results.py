@@ -7,6 +7,8 @@ import io
 import math
 import random
 
+import numpy as np
+
 from cosim.master.loop import Result
 from cosim.master.rows import RowSink, columns_path, read_rows, write_trajectory
 
@@ -122,3 +124,46 @@ def test_decimation_keeps_every_curves_extremes():
     for y in (a, b):
         assert y[keep].max() == y.max() and y[keep].min() == y.min()
     assert {123_457, 400_001} <= set(keep.tolist())
+
+
+def test_rule_colours_are_distinct_and_the_torque_zoom_skips_the_first_spike():
+    from cosim.analysis.plots import rule_colours, torque_zoom_limits
+
+    colours = rule_colours(16)
+    assert len(set(colours)) == 16
+    t = np.arange(3001) * 1e-3
+    tau = 0.05 * np.sin(2 * np.pi * t)
+    tau[0], tau[1] = -4.7, 1.9  # the first samples' spike
+    lo, hi = torque_zoom_limits(t, tau)
+    rest = tau[t >= 0.010]
+    assert lo < np.percentile(rest, 1) and hi > np.percentile(rest, 99) and hi - lo < 0.2
+    assert not (lo <= tau[0] <= hi)  # the peak is clipped (and marked) in the zoomed panel
+
+
+def test_the_weights_legend_is_outside_the_axes(tmp_path):
+    from types import SimpleNamespace
+
+    import matplotlib.pyplot as plt
+
+    from cosim.analysis import plots
+
+    t = np.linspace(0, 1, 200)
+    w = np.abs(np.random.default_rng(0).normal(size=(200, 16)))
+    w /= w.sum(axis=1, keepdims=True)
+    x = np.zeros((200, 6))
+    x[:, 2] = 0.03 * np.exp(-5 * t)
+    figures = []
+    save = plots._save
+    plots._save = lambda fig, path: (figures.append(fig), save(fig, path))[1]
+    try:
+        plots.plot_trajectory(SimpleNamespace(t=t, x=x, tau=np.sin(t), w=w), tmp_path)
+        fig = figures[-1]
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        box, axes_box = ax.get_legend().get_window_extent(), ax.get_window_extent()
+        assert box.x0 >= axes_box.x1  # right of the axes: over no curve
+        assert len(ax.get_legend().get_texts()) == 16
+    finally:
+        plots._save = save
+        plt.close("all")
+    assert (tmp_path / "weights.png").read_bytes()[:4] == b"\x89PNG"

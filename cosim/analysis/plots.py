@@ -72,25 +72,88 @@ def plot_trajectory(tr, out: Path, title: str = "", theta_ref: float = 0.0,
         a.grid(True, alpha=0.3)
     files.append(_save(fig, out / "arm.png"))
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(tr.t, tr.tau, color="C3")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("motor torque τ_in [N·m]")
-    ax.set_title(f"Motor torque (paper Fig. 3) — peak {np.max(np.abs(tr.tau)):.3g} N·m")
-    ax.grid(True, alpha=0.3)
-    files.append(_save(fig, out / "torque.png"))
+    files.append(_torque_plot(tr.t, tr.tau, out / "torque.png"))
 
     if tr.w is None or not np.size(tr.w):
         return files
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.stackplot(tr.t, tr.w.T, labels=[f"w[{j + 1}]" for j in range(tr.w.shape[1])])
+    n_rules = tr.w.shape[1]
+    fig, ax = plt.subplots(figsize=(8.2, 3.8))
+    colours = rule_colours(n_rules)
+    ax.stackplot(tr.t, tr.w.T, labels=[f"w[{j + 1}]" for j in range(n_rules)], colors=colours)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("rule weight [1]")
     ax.set_ylim(0, 1)
+    ax.set_xlim(tr.t[0], tr.t[-1])
     ax.set_title("Normalized rule weights (stacked)")
-    ax.legend(ncol=8, fontsize=6, loc="upper right")
+    # outside the axes, on the right: no curve under it; w[1] at the bottom, as it is stacked
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles[::-1], labels[::-1], loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
+              ncol=1 if n_rules <= 16 else 2, frameon=False, borderaxespad=0.0)
     files.append(_save(fig, out / "weights.png"))
     return files
+
+
+def rule_colours(n: int) -> list:
+    """``n`` distinguishable colours: tab20 in the order dark/light of each hue (tab10's hues
+    first), tab20 with tab20b beyond 20."""
+    cmap = plt.get_cmap("tab20")
+    order = list(range(0, 20, 2)) + list(range(1, 20, 2))  # the 10 strong hues, then their light twins
+    colours = [cmap(i) for i in order]
+    if n > 20:
+        extra = plt.get_cmap("tab20b")
+        colours += [extra(i % 20) for i in range(n - 20)]
+    return colours[:n]
+
+
+#: Time (s) after which the torque's zoomed panel takes its limits: past the first sample's spike.
+ZOOM_AFTER_S = 0.010
+
+
+def torque_zoom_limits(t, tau, after: float = ZOOM_AFTER_S) -> tuple[float, float] | None:
+    """y-limits of the torque's zoomed panel: the 1st–99th percentile of τ after ``after`` s,
+    padded by 10 % (and never empty); None when there is nothing after ``after``."""
+    t, tau = np.asarray(t), np.asarray(tau)
+    rest = tau[(t >= t[0] + after) & np.isfinite(tau)] if len(t) else tau[:0]
+    if not len(rest):
+        return None
+    lo, hi = np.percentile(rest, [1, 99])
+    pad = 0.1 * (hi - lo) or 0.1 * max(abs(hi), 1e-12)
+    return float(lo - pad), float(hi + pad)
+
+
+def _torque_plot(t, tau, path: Path) -> Path:
+    """torque.png: the whole run on top, and below it a panel zoomed on the 1st–99th percentile
+    after the first 10 ms, where the first sample's spike would flatten everything; the peak,
+    clipped there, is marked at its time and value."""
+    t, tau = np.asarray(t), np.asarray(tau)
+    peak = int(np.nanargmax(np.abs(tau))) if len(tau) else 0
+    limits = torque_zoom_limits(t, tau)
+    rows = 2 if limits is not None else 1
+    fig, axes = plt.subplots(rows, 1, sharex=True, figsize=(7, 2.6 + 2.2 * rows), squeeze=False,
+                             gridspec_kw={"height_ratios": [1, 1.6][:rows]})
+    whole = axes[0, 0]
+    whole.plot(t, tau, color="C3", lw=1.0)
+    whole.set_ylabel("τ_in [N·m]")
+    whole.set_title(f"Motor torque (paper Fig. 3) — peak {abs(tau[peak]) if len(tau) else 0:.3g} N·m "
+                    f"at t = {t[peak] if len(t) else 0:.3g} s")
+    if len(tau):
+        whole.plot([t[peak]], [tau[peak]], "o", color="k", ms=4)
+    if limits is not None:
+        zoom = axes[1, 0]
+        zoom.plot(t, tau, color="C3", lw=1.0)
+        zoom.set_ylim(*limits)
+        zoom.set_ylabel("τ_in [N·m], zoomed")
+        clipped = not (limits[0] <= tau[peak] <= limits[1])
+        if clipped:  # an arrow at the edge where the peak leaves the panel
+            edge = limits[1] if tau[peak] > limits[1] else limits[0]
+            zoom.annotate(f"peak {tau[peak]:.3g} N·m at t = {t[peak]:.3g} s (clipped)", xy=(t[peak], edge),
+                          xytext=(40, -25 if edge == limits[1] else 25), textcoords="offset points", fontsize=8,
+                          arrowprops={"arrowstyle": "->", "color": "k", "lw": 0.8}, va="center")
+        zoom.set_title(f"zoom: 1st–99th percentile after the first {ZOOM_AFTER_S * 1e3:g} ms", fontsize=9)
+    axes[-1, 0].set_xlabel("time [s]")
+    for a in axes[:, 0]:
+        a.grid(True, alpha=0.3)
+    return _save(fig, path)
 
 
 def _save(fig, path: Path) -> Path:
