@@ -140,30 +140,20 @@ def test_rule_colours_are_distinct_and_the_torque_zoom_skips_the_first_spike():
     assert not (lo <= tau[0] <= hi)  # the peak is clipped (and marked) in the zoomed panel
 
 
-def test_the_weights_legend_is_outside_the_axes(tmp_path):
-    from types import SimpleNamespace
-
+def test_the_weights_legend_is_outside_the_axes():
     import matplotlib.pyplot as plt
 
-    from cosim.analysis import plots
+    from cosim.analysis.plots import weights_figure
 
     t = np.linspace(0, 1, 200)
     w = np.abs(np.random.default_rng(0).normal(size=(200, 16)))
-    w /= w.sum(axis=1, keepdims=True)
-    x = np.zeros((200, 6))
-    x[:, 2] = 0.03 * np.exp(-5 * t)
-    figures = []
-    save = plots._save
-    plots._save = lambda fig, path: (figures.append(fig), save(fig, path))[1]
+    fig = weights_figure(t, w / w.sum(axis=1, keepdims=True))
     try:
-        plots.plot_trajectory(SimpleNamespace(t=t, x=x, tau=np.sin(t), w=w), tmp_path)
-        fig = figures[-1]
+        fig.tight_layout()
         fig.canvas.draw()
         ax = fig.axes[0]
         box, axes_box = ax.get_legend().get_window_extent(), ax.get_window_extent()
-        assert box.x0 >= axes_box.x1  # right of the axes: over no curve
+        assert box.x0 >= axes_box.x1 and box.x1 <= fig.bbox.x1  # right of the axes (over no curve), in the figure
         assert len(ax.get_legend().get_texts()) == 16
     finally:
-        plots._save = save
-        plt.close("all")
-    assert (tmp_path / "weights.png").read_bytes()[:4] == b"\x89PNG"
+        plt.close(fig)

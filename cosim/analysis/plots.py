@@ -76,21 +76,25 @@ def plot_trajectory(tr, out: Path, title: str = "", theta_ref: float = 0.0,
 
     if tr.w is None or not np.size(tr.w):
         return files
-    n_rules = tr.w.shape[1]
+    files.append(_save(weights_figure(tr.t, tr.w), out / "weights.png"))
+    return files
+
+
+def weights_figure(t, w):
+    """The stacked rule weights ``w`` (shape (len(t), rules)) against ``t`` (s), one colour a rule
+    (:func:`rule_colours`) and the legend right of the axes, where it hides no curve."""
+    n_rules = w.shape[1]
     fig, ax = plt.subplots(figsize=(8.2, 3.8))
-    colours = rule_colours(n_rules)
-    ax.stackplot(tr.t, tr.w.T, labels=[f"w[{j + 1}]" for j in range(n_rules)], colors=colours)
+    ax.stackplot(t, w.T, labels=[f"w[{j + 1}]" for j in range(n_rules)], colors=rule_colours(n_rules))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("rule weight [1]")
     ax.set_ylim(0, 1)
-    ax.set_xlim(tr.t[0], tr.t[-1])
+    ax.set_xlim(t[0], t[-1])
     ax.set_title("Normalized rule weights (stacked)")
-    # outside the axes, on the right: no curve under it; w[1] at the bottom, as it is stacked
-    handles, labels = ax.get_legend_handles_labels()
+    handles, labels = ax.get_legend_handles_labels()  # reversed: w[1] at the bottom, as it is stacked
     ax.legend(handles[::-1], labels[::-1], loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
               ncol=1 if n_rules <= 16 else 2, frameon=False, borderaxespad=0.0)
-    files.append(_save(fig, out / "weights.png"))
-    return files
+    return fig
 
 
 def rule_colours(n: int) -> list:
