@@ -50,9 +50,10 @@ void model_set_start_values(ModelData *m)
     m->y = m->k * m->u;
 }
 
-int model_exit_initialization(ModelData *m, char *msg, size_t n)
+int model_exit_initialization(ModelData *m, fmi2Real t, char *msg, size_t n)
 {
     char r[40];
+    (void)t;
     if (!isfinite(m->k)) {
         fmi2_py_repr(m->k, r, sizeof r);
         snprintf(msg, n, "parameter k must be finite, got %s", r);
@@ -101,6 +102,12 @@ int model_set_integer(ModelData *m, fmi2ValueReference vr, fmi2Integer value)
 {
     (void)m; (void)vr; (void)value;
     return 1; /* n_steps is an output: the layer never asks */
+}
+
+int model_get_boolean(const ModelData *m, fmi2ValueReference vr, fmi2Boolean *value)
+{
+    (void)m; (void)vr; (void)value;
+    return 1; /* no Boolean variable: the layer never asks */
 }
 
 int model_do_step(ModelData *m, fmi2Real t, fmi2Real h, char *msg, size_t n)

@@ -285,8 +285,9 @@ static int check_parameters(const ModelData *s, char *msg, size_t n)
     return 0;
 }
 
-int model_exit_initialization(ModelData *m, char *msg, size_t n)
+int model_exit_initialization(ModelData *m, fmi2Real t, char *msg, size_t n)
 {
+    (void)t;
     if (check_parameters(m, msg, n)) return 1;
     memcpy(m->x, m->x0, sizeof m->x);
     m->h_next = m->max_substep;
@@ -378,6 +379,12 @@ int model_set_integer(ModelData *m, fmi2ValueReference vr, fmi2Integer value)
     if (vr != VR_fixed_substeps) return 1;
     m->fixed_substeps = value;
     return 0;
+}
+
+int model_get_boolean(const ModelData *m, fmi2ValueReference vr, fmi2Boolean *value)
+{
+    (void)m; (void)vr; (void)value;
+    return 1; /* the plant has no Boolean variable: the layer never asks */
 }
 
 /* ------------------------------------------------------------------ co-simulation */

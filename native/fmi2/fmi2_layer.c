@@ -337,11 +337,13 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
     char msg[MODEL_MSG_LEN], r[40];
     double y;
     long bad;
+    int rc;
     CHECK_INSTANCE(c);
     if (c->s.mode != MODE_INIT) return bad_mode(c, "fmi2ExitInitializationMode");
     msg[0] = '\0';
     save_model(c);
-    if (model_exit_initialization(c->m, msg, sizeof msg) != 0) return refuse(c, msg);
+    rc = model_exit_initialization(c->m, c->s.time, msg, sizeof msg);
+    if (rc != 0 && rc != MODEL_WARNING) return refuse(c, msg);
     if ((bad = non_finite_output(c, &y)) >= 0) { /* initial outputs the model computed */
         restore_model(c);
         fmi2_py_repr(y, r, sizeof r);
@@ -349,7 +351,12 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
         return refuse(c, msg);
     }
     c->s.mode = MODE_STEP;
-    log_msg(c, fmi2OK, MODEL ": initialized%s%s", msg[0] ? ", " : "", msg);
+    if (rc == MODEL_WARNING) {
+        log_msg(c, fmi2Warning, MODEL ": %s", msg);
+        log_msg(c, fmi2OK, MODEL ": initialized");
+    } else {
+        log_msg(c, fmi2OK, MODEL ": initialized%s%s", msg[0] ? ", " : "", msg);
+    }
     return fmi2OK;
 }
 
@@ -455,18 +462,24 @@ fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], siz
     return fmi2OK;
 }
 
-/* No model has Boolean or String variables (the generator refuses them): these only report a
- * wrong value reference or type, as FMI asks. */
 fmi2Status fmi2GetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
 {
     Instance *c = (Instance *)comp;
     size_t k;
     CHECK_INSTANCE(c);
     if (check_array(c, nvr, vr, value, "fmi2GetBoolean") != fmi2OK) return fmi2Error;
-    for (k = 0; k < nvr; ++k)
+    for (k = 0; k < nvr; ++k) {
         if (check_vr(c, vr[k], 'B', "fmi2GetBoolean") != fmi2OK) return fmi2Error;
+        if (model_get_boolean(c->m, vr[k], &value[k]) != 0) {
+            log_msg(c, fmi2Error, MODEL ": fmi2GetBoolean: value reference %u is not readable", (unsigned)vr[k]);
+            return fmi2Error;
+        }
+    }
     return fmi2OK;
 }
+
+/* No model has String variables (the generator refuses them): this only reports a wrong value
+ * reference or type, as FMI asks. */
 
 fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
 {
@@ -521,14 +534,22 @@ fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReference vr[], siz
     return fmi2OK;
 }
 
+/* Boolean variables are outputs or locals only (the generator refuses Boolean inputs and
+ * parameters), so no Boolean is ever settable: this reports why. */
 fmi2Status fmi2SetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
 {
     Instance *c = (Instance *)comp;
     size_t k;
     CHECK_INSTANCE(c);
     if (check_array(c, nvr, vr, value, "fmi2SetBoolean") != fmi2OK) return fmi2Error;
-    for (k = 0; k < nvr; ++k)
+    for (k = 0; k < nvr; ++k) {
         if (check_vr(c, vr[k], 'B', "fmi2SetBoolean") != fmi2OK) return fmi2Error;
+        if (check_settable(c, vr[k], "fmi2SetBoolean") != fmi2OK) return fmi2Error;
+    }
+    if (nvr > 0) {
+        log_msg(c, fmi2Error, MODEL ": fmi2SetBoolean: value reference %u is not settable", (unsigned)vr[0]);
+        return fmi2Error;
+    }
     return fmi2OK;
 }
 
@@ -699,6 +720,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     char r[40], r2[40], msg[MODEL_MSG_LEN];
     double u;
     long bad;
+    int rc;
     (void)noSetFMUStatePriorToCurrentPoint;
     CHECK_INSTANCE(c);
     if (c->s.refused[0]) {
@@ -726,7 +748,8 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     }
     save_model(c);
     msg[0] = '\0';
-    if (model_do_step(c->m, currentCommunicationPoint, communicationStepSize, msg, sizeof msg) != 0) {
+    rc = model_do_step(c->m, currentCommunicationPoint, communicationStepSize, msg, sizeof msg);
+    if (rc != 0 && rc != MODEL_WARNING) {
         restore_model(c);
         log_msg(c, fmi2Error, MODEL ": %s", msg);
         return fmi2Error;
@@ -739,6 +762,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
         return fmi2Error;
     }
     c->s.time = currentCommunicationPoint + communicationStepSize;
+    if (rc == MODEL_WARNING) log_msg(c, fmi2Warning, MODEL ": %s", msg); /* status fmi2OK, as in the Python FMUs */
     return fmi2OK;
 }
 

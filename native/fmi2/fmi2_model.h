@@ -10,7 +10,12 @@
  * modelDescription.xml of the model's twin FMU: MODEL_IDENTIFIER, MODEL_GUID, MODEL_N_VARS, the
  * table MODEL_VARS indexed by value reference (which is dense, 0 .. MODEL_N_VARS-1), and per
  * variable VR_<name>, START_<name> (if it has a start value) and UNIT_<name> (if it has a unit).
- * Only Real and Integer variables exist (the generator refuses others).
+ * <name> is the variable's name as a C identifier: the FMI name itself, or for a structured
+ * name its brackets and commas turned into underscores ("K[1,2]" -> VR_K_1_2, "w[3]" -> VR_w_3);
+ * MODEL_VARS keeps the FMI name. model_vars.h may also hold #defines the build passes for the
+ * model's structure (CModel.defines in cosim/build/native.py, e.g. the number of rules).
+ * Real, Integer and Boolean variables exist, Boolean ones only as outputs or locals (no hook sets
+ * one); the generator refuses anything else.
  *
  * What the layer guarantees to the hooks:
  *   - a hook is only called for a value reference whose type and causality fit the call, in a
@@ -33,7 +38,7 @@
 
 #include "fmi2Functions.h"
 
-/* type: R(eal), I(nteger); causality: i(nput), o(utput), p(arameter), c(alculatedParameter),
+/* type: R(eal), I(nteger), B(oolean); causality: i(nput), o(utput), p(arameter), c(alculatedParameter),
  * l(ocal), n (independent); variability: c(onstant), f(ixed), t(unable), d(iscrete), n (continuous). */
 typedef struct {
     const char *name;
@@ -50,6 +55,13 @@ extern const ModelVariable MODEL_VARS[MODEL_N_VARS];
 /* Room for a message written by a hook (its terminating NUL included). */
 #define MODEL_MSG_LEN 448
 
+/* What model_exit_initialization and model_do_step return besides 0 (done) and a positive value
+ * (refused, the reason in msg): done, with msg a warning. The call then succeeds (fmi2OK, as
+ * the project's Python FMUs give for a step that logged a warning) and the layer logs
+ * "<MODEL_IDENTIFIER>: <msg>" with status fmi2Warning (category logStatusWarning) once the call
+ * is complete (after its output checks). */
+#define MODEL_WARNING (-1)
+
 /* ------------------------------------------------------------------ provided by the model file */
 
 /* Every value the next doStep depends on: the FMU state payload, copied byte for byte. */
@@ -61,10 +73,12 @@ extern const size_t model_data_size;
 /* All variables to their start values: at fmi2Instantiate and fmi2Reset (m is zeroed first). */
 void model_set_start_values(ModelData *m);
 
-/* fmi2ExitInitializationMode: check the parameters and compute the initial values. Returns 0 to
- * go to step mode (msg may hold a short note for the debug log, e.g. which integrator runs), or
- * nonzero with the reason in msg: the instance then refuses every doStep until fmi2Reset. */
-int model_exit_initialization(ModelData *m, char *msg, size_t n);
+/* fmi2ExitInitializationMode at time t (s; the start time of fmi2SetupExperiment, else 0): check
+ * the parameters and compute the initial values. Returns 0 to go to step mode (msg may hold a
+ * short note for the debug log, e.g. which integrator runs), MODEL_WARNING to go to step mode
+ * with the warning in msg, or a positive value with the reason in msg: the instance then
+ * refuses every doStep until fmi2Reset. */
+int model_exit_initialization(ModelData *m, fmi2Real t, char *msg, size_t n);
 
 /* Read or write one variable; 0, or nonzero if the model keeps no value for vr (the layer reports
  * "not readable" / "not settable"). Getters are called in every mode: before initialization they
@@ -73,9 +87,10 @@ int model_get_real(const ModelData *m, fmi2ValueReference vr, fmi2Real *value);
 int model_set_real(ModelData *m, fmi2ValueReference vr, fmi2Real value);
 int model_get_integer(const ModelData *m, fmi2ValueReference vr, fmi2Integer *value);
 int model_set_integer(ModelData *m, fmi2ValueReference vr, fmi2Integer value);
+int model_get_boolean(const ModelData *m, fmi2ValueReference vr, fmi2Boolean *value);
 
-/* Advance from communication point t (s) by h (s). Returns 0, or nonzero with the reason in msg
- * (the layer logs it and restores m). */
+/* Advance from communication point t (s) by h (s). Returns 0, MODEL_WARNING (done, the warning in
+ * msg), or a positive value with the reason in msg (the layer logs it and restores m). */
 int model_do_step(ModelData *m, fmi2Real t, fmi2Real h, char *msg, size_t n);
 
 /* ------------------------------------------------------------------ provided by the layer */
