@@ -10,7 +10,8 @@ whose modelDescription.xml defines the variables. Its interface is not written t
 variable table of the C code (``model_vars.h``: value references, names, types, causalities,
 variabilities, start values, units) and its modelDescription.xml are generated from the
 twin's, so that the two FMUs have the same variables by construction. ArmPlantC's twin is the
-Python plant ArmPlant.fmu.
+Python plant ArmPlant.fmu; TSPDCControllerC's (``native/tspdc/model.c``) is the Python
+controller TSPDCController.fmu built from the same design.
 
 The C code is compiled with CMake and the system C compiler in a temporary folder, from
 exactly the files the FMU then carries in ``sources/``, against the FMI 2.0 headers that fmpy
@@ -48,6 +49,9 @@ HEADER_NAME = "model_vars.h"
 MODEL_IDENTIFIER = "ArmPlantC"
 #: The arm plant's folder (model.c) in NATIVE_DIR.
 PLANT_FOLDER = "armplant"
+#: The T–S PDC controller's model identifier and folder (model.c) in NATIVE_DIR.
+CONTROLLER_IDENTIFIER = "TSPDCControllerC"
+CONTROLLER_FOLDER = "tspdc"
 #: Seconds allowed for each cmake call.
 TIMEOUT_S = 300
 
@@ -56,6 +60,10 @@ _CAUSALITY_CODES = {"input": "i", "output": "o", "parameter": "p", "calculatedPa
                     "local": "l", "independent": "n"}
 _VARIABILITY_CODES = {"constant": "c", "fixed": "f", "tunable": "t", "discrete": "d", "continuous": "n"}
 _C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+#: An FMI structured name with indices, e.g. ``K[1,2]`` (variableNamingConvention="structured").
+_STRUCTURED_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\[[0-9]+(,[0-9]+)*\]\Z")
+#: The value of an extra #define of model_vars.h: a number or an identifier.
+_DEFINE_VALUE = re.compile(r"[A-Za-z0-9_.+-]+\Z")
 _FOLDER_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*\Z")
 #: The log categories of fmi2_layer.c (CATEGORIES there), declared in every modelDescription.
 _LOG_CATEGORIES = (("logStatusWarning", "Log messages with fmi2Warning status."),
@@ -81,12 +89,16 @@ class CModel:
         DefaultExperiment and ModelStructure the C FMU takes over.
     label : str
         How build messages name the model ("compiling <label> failed: …"); default the identifier.
+    defines : tuple of (str, str)
+        Extra ``#define NAME VALUE`` lines of ``model_vars.h``: what the model file needs to know
+        of its structure at compile time (TSPDCControllerC: its numbers of premises and rules).
     """
 
     identifier: str
     model_dir: Path
     twin: Path
     label: str = ""
+    defines: tuple[tuple[str, str], ...] = ()
 
 
 def fmi_include_dir() -> Path:
@@ -123,17 +135,37 @@ def _variables(md_xml: bytes) -> list[dict]:
     return out
 
 
+def c_name(name: str) -> str:
+    """The C identifier of an FMI variable name in the macros of ``model_vars.h``.
+
+    A plain name is itself; a structured one has its brackets and commas turned into
+    underscores: ``K[1,2]`` -> ``K_1_2``, ``w[3]`` -> ``w_3``, ``z_min[1]`` -> ``z_min_1``.
+
+    Raises
+    ------
+    BuildError
+        If the name does not become a C identifier that way.
+    """
+    mapped = name.replace("[", "_").replace(",", "_").replace("]", "")
+    if not _C_IDENTIFIER.match(mapped) or (mapped != name and not _STRUCTURED_NAME.match(name)):
+        raise BuildError(f"variable name {name!r} has no C macro name (a C identifier, or one with [i,j] indices)")
+    return mapped
+
+
 def _c_literal(var: dict) -> str:
     """The start value of a variable as a C literal that parses to the same number."""
     if var["type"] == "Integer":
         return str(int(var["start"]))
+    if var["type"] == "Boolean":
+        return "1" if var["start"] in ("true", "1") else "0"
     value = float(var["start"])
     if value != value or value in (float("inf"), float("-inf")):
         raise BuildError(f"start value of {var['name']} is not finite: {var['start']}")
     return repr(value)  # shortest round-trip form; C reads it to the same double
 
 
-def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDENTIFIER) -> str:
+def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDENTIFIER,
+                    defines: tuple[tuple[str, str], ...] = ()) -> str:
     """The C variable table ``model_vars.h`` of a model, from its twin's modelDescription.
 
     Parameters
@@ -144,19 +176,25 @@ def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDEN
         GUID the binary checks in ``fmi2Instantiate``.
     model_identifier : str
         The C FMU's model identifier (``MODEL_IDENTIFIER``, the prefix of its log messages).
+    defines : tuple of (str, str)
+        Extra ``#define NAME VALUE`` lines for the model file (:attr:`CModel.defines`).
 
     Returns
     -------
     str
-        C header text: ``MODEL_IDENTIFIER``, ``MODEL_GUID``, ``MODEL_N_VARS``, ``VR_<name>``,
-        ``START_<name>`` and ``UNIT_<name>`` macros, and the table ``MODEL_VARS`` indexed by value
-        reference (defined only where ``MODEL_VARS_DEFINE`` is, i.e. in fmi2_layer.c).
+        C header text: ``MODEL_IDENTIFIER``, ``MODEL_GUID``, ``MODEL_N_VARS``, the extra
+        defines, ``VR_<name>``, ``START_<name>`` and ``UNIT_<name>`` macros (``<name>`` is
+        :func:`c_name` of the variable's name), and the table ``MODEL_VARS`` of FMI names
+        indexed by value reference (defined only where ``MODEL_VARS_DEFINE`` is, i.e. in
+        fmi2_layer.c).
 
     Raises
     ------
     BuildError
-        If a name is not a C identifier, a type, causality or unit is not supported, or the
-        value references are not 0 … n−1 (the table is indexed by them).
+        If a name has no C macro name or two share one, a type, causality or unit is not
+        supported (a Boolean may only be an output or a local), an extra define is not
+        ``IDENTIFIER`` = number or identifier, or the value references are not 0 … n−1 (the
+        table is indexed by them).
     """
     if not _C_IDENTIFIER.match(model_identifier):
         raise BuildError(f"model identifier {model_identifier!r} is not a C identifier")
@@ -175,23 +213,35 @@ def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDEN
         f"#define MODEL_N_VARS {len(variables)}",
         "",
     ]
-    table = []
+    if defines:
+        lines.append("/* the model's structure (CModel.defines) */")
+        for key, value in defines:
+            if not _C_IDENTIFIER.match(key) or not _DEFINE_VALUE.match(str(value)):
+                raise BuildError(f"define {key}={value!r} cannot be a C macro")
+            lines.append(f"#define {key} {value}")
+        lines.append("")
+    table, seen = [], {}
     for v in variables:
         name = v["name"]
-        if not _C_IDENTIFIER.match(name):
-            raise BuildError(f"variable name {name!r} is not a C identifier")
-        if v["type"] not in ("Real", "Integer"):
+        cname = c_name(name)
+        if cname in seen:
+            raise BuildError(f"variables {seen[cname]} and {name} have the same C macro name {cname}")
+        seen[cname] = name
+        if v["type"] not in ("Real", "Integer", "Boolean"):
             raise BuildError(f"variable {name}: type {v['type']} is not supported by the C layer")
+        if v["type"] == "Boolean" and v["causality"] in ("input", "parameter"):
+            raise BuildError(f"variable {name}: a Boolean {v['causality']} is not supported by the C layer "
+                             "(Boolean outputs only)")
         if v["causality"] not in _CAUSALITY_CODES or v["variability"] not in _VARIABILITY_CODES:
             raise BuildError(f"variable {name}: causality {v['causality']} / variability {v['variability']} "
                              "is not FMI 2.0")
-        lines.append(f"#define VR_{name} {v['vr']}u")
+        lines.append(f"#define VR_{cname} {v['vr']}u")
         if v["start"] is not None:
-            lines.append(f"#define START_{name} {_c_literal(v)}")
+            lines.append(f"#define START_{cname} {_c_literal(v)}")
         if v["unit"] is not None:
             if not re.fullmatch(r"[^\"\\\n]*", v["unit"]):
                 raise BuildError(f"variable {name}: unit {v['unit']!r} cannot be a C string literal")
-            lines.append(f'#define UNIT_{name} "{v["unit"]}"')
+            lines.append(f'#define UNIT_{cname} "{v["unit"]}"')
         codes = (_TYPE_CODES[v["type"]], _CAUSALITY_CODES[v["causality"]], _VARIABILITY_CODES[v["variability"]])
         table.append(f'    {{"{name}", \'{codes[0]}\', \'{codes[1]}\', \'{codes[2]}\'}},')
     lines += [
@@ -327,14 +377,16 @@ def _find_compiler() -> str:
         found = shutil.which(name.split()[0])
         if found:
             return found
-    raise BuildError(f"no C compiler found on PATH (looked for {', '.join(candidates)}); install gcc or set CC")
+    raise BuildError(f"no C compiler found on PATH (looked for {', '.join(candidates)}); "
+                     "install gcc (Debian: apt-get install gcc) or set CC")
 
 
 def _toolchain(identifier: str) -> tuple[str, Path]:
     """cmake and the FMI headers, after checking that a C compiler is there: BuildError if one is missing."""
     cmake = shutil.which("cmake")
     if cmake is None:
-        raise BuildError(f"cmake not found on PATH; install CMake >= 3.16 to build {identifier}.fmu")
+        raise BuildError(f"cmake not found on PATH; install CMake >= 3.16 to build {identifier}.fmu "
+                         "(Debian: apt-get install cmake; or pip install cmake)")
     _find_compiler()
     return cmake, fmi_include_dir()
 
@@ -406,8 +458,8 @@ def build_c_fmu(model: CModel, out_dir: str | Path, *, native_dir: str | Path | 
     files = _source_files(model, native)
     cmake, include = _toolchain(ident)
     md_twin = _read_model_description(Path(model.twin))
-    guid = _guid(ident, files, generate_header(md_twin, "", ident))
-    files[HEADER_NAME] = generate_header(md_twin, guid, ident).encode()
+    guid = _guid(ident, files, generate_header(md_twin, "", ident, model.defines))
+    files[HEADER_NAME] = generate_header(md_twin, guid, ident, model.defines).encode()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"{ident.lower()}_") as tmp_name:
@@ -474,3 +526,95 @@ def build_c_plant(out_dir: str | Path, *, python_fmu: str | Path | None = None,
     _toolchain(MODEL_IDENTIFIER)
     with tempfile.TemporaryDirectory(prefix="armplant_twin_") as tmp:
         return build_c_fmu(plant(build_plant(Path(tmp))), out_dir, native_dir=native)
+
+
+def controller_defines(structure: str) -> tuple[tuple[str, str], ...]:
+    """What ``native/tspdc/model.c`` is told of a T–S structure in ``model_vars.h``.
+
+    Parameters
+    ----------
+    structure : str
+        ``"paper16"`` (4 premises, 16 rules) or ``"reduced4"`` (2 premises, 4 rules).
+
+    Returns
+    -------
+    tuple of (str, str)
+        ``TSPDC_STRUCTURE_<NAME>`` = 1, ``TSPDC_N_PREMISES`` and ``TSPDC_N_RULES``.
+    """
+    from controller_fmu.pdc import STRUCTURES
+
+    n = len(STRUCTURES[structure])
+    return ((f"TSPDC_STRUCTURE_{structure.upper()}", "1"), ("TSPDC_N_PREMISES", str(n)),
+            ("TSPDC_N_RULES", str(2 ** n)))
+
+
+def _checked_design(design: dict | str | Path) -> dict:
+    """The design JSON dict, if TSPDCController can run it (controller_fmu.slave.read_design); else BuildError."""
+    import json
+
+    from controller_fmu.slave import read_design
+
+    if isinstance(design, (str, Path)):
+        try:
+            design = json.loads(Path(design).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise BuildError(f"cannot read the design {design}: {getattr(e, 'strerror', None) or e}") from None
+    try:
+        read_design(design)
+    except (KeyError, TypeError, ValueError) as e:
+        reason = f"no {e.args[0]!r} entry" if isinstance(e, KeyError) and e.args else str(e)
+        raise BuildError(f"the design cannot make {CONTROLLER_IDENTIFIER}.fmu: {reason}") from None
+    return design
+
+
+def build_c_controller(design: dict | str | Path, out_dir: str | Path, *, python_fmu: str | Path | None = None,
+                       source_dir: str | Path | None = None) -> Path:
+    """Compile the C T–S PDC controller for a design and package ``TSPDCControllerC.fmu``.
+
+    Parameters
+    ----------
+    design : dict or str or pathlib.Path
+        The design as its JSON dict (``control_design.design.design_to_dict``) or a design file.
+        Only its shape is checked here, as TSPDCController reads it (structure, premise bounds,
+        an r × 6 gain matrix, the plant parameters); ``load_design`` re-verifies a file's gains.
+    out_dir : str or pathlib.Path
+        Folder for the FMU (created if needed).
+    python_fmu : str or pathlib.Path, optional
+        A TSPDCController.fmu built from this design, whose modelDescription.xml defines the
+        interface. By default it is built afresh (``cosim.build.pythonfmus.build_controller``)
+        in a temporary folder.
+    source_dir : str or pathlib.Path, optional
+        Folder laid out as ``native/`` (CMakeLists.txt, ``fmi2/``, ``tspdc/model.c``);
+        default the repository's ``native/``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_dir/TSPDCControllerC.fmu`` (see ``build_c_fmu``): the variables, units, starts and
+        timing of TSPDCController.fmu, the gains and bounds of the design as start values.
+
+    Raises
+    ------
+    BuildError
+        One line: a design of the wrong shape, a ``python_fmu`` of another design, cmake or a C
+        compiler missing, or configuring or compiling failed (with the compiler's first error line).
+    """
+    from cosim.build.pythonfmus import build_controller, bundled_design
+
+    data = _checked_design(design)
+    native = Path(source_dir) if source_dir is not None else NATIVE_DIR
+
+    def controller(twin: Path) -> CModel:
+        return CModel(CONTROLLER_IDENTIFIER, native / CONTROLLER_FOLDER, twin, label="the C controller",
+                      defines=controller_defines(data["structure"]))
+
+    if python_fmu is not None:
+        bundled = bundled_design(python_fmu) if Path(python_fmu).is_file() else None
+        keys = ("structure", "premises", "gains", "params")
+        if bundled is None or any(bundled.get(k) != data.get(k) for k in keys):
+            raise BuildError(f"{python_fmu} is not a TSPDCController.fmu of this design")
+        return build_c_fmu(controller(Path(python_fmu)), out_dir, native_dir=native)
+    _source_files(controller(Path()), native)  # a missing file or tool fails before the twin is built
+    _toolchain(CONTROLLER_IDENTIFIER)
+    with tempfile.TemporaryDirectory(prefix="tspdc_twin_") as tmp:
+        return build_c_fmu(controller(build_controller(data, Path(tmp))), out_dir, native_dir=native)
