@@ -79,6 +79,11 @@ def cmd_build(args) -> int:
                 from cosim.build.native import build_c_plant
 
                 print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
+            if args.c_controller:
+                from cosim.build.native import build_c_controller
+
+                print(f"wrote {build_c_controller(design_to_dict(design), out, python_fmu=controller)} "
+                      "(native C controller, same interface as TSPDCController)")
     except OSError as e:
         raise CLIError(f"cannot write the FMUs into {out}: {e.strerror or e}") from None
     return 0
@@ -120,6 +125,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", default="fmus", help="output folder (default fmus/)")
     p.add_argument("--c-plant", action="store_true",
                    help="also compile ArmPlantC.fmu, the plant in C (needs cmake and a C compiler)")
+    p.add_argument("--c-controller", action="store_true",
+                   help="also compile TSPDCControllerC.fmu, the controller of the same design in C "
+                   "(needs cmake and a C compiler)")
     add_design_arguments(p)
     p.set_defaults(func=cmd_build)
 
