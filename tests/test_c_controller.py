@@ -10,11 +10,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import shutil
-import subprocess
-import sys
 import time
 import zipfile
 from pathlib import Path
@@ -503,21 +500,21 @@ def test_missing_compiler_or_cmake_says_how_to_install_it(designs, tmp_path, mon
     assert "\n" not in str(err.value)
 
 
-def test_cosim_build_c_controller(designs, default_design, tmp_path):
+def test_cosim_build_c_controller(default_design, tmp_path, monkeypatch, capsys):
+    from cosim.cli.main import main
+
     design = tmp_path / "design.json"
     save_design(default_design, design)
-    cmd = [sys.executable, "-m", "cosim", "build", "--design", str(design), "--out", str(tmp_path / "fmus"),
-           "--c-controller"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    argv = ["build", "--design", str(design), "--out", str(tmp_path / "fmus"), "--c-controller"]
+    assert main(argv) == 0
     fmu = tmp_path / "fmus" / f"{CONTROLLER_IDENTIFIER}.fmu"
-    assert f"wrote {fmu} (native C controller" in r.stdout
+    assert f"wrote {fmu} (native C controller" in capsys.readouterr().out
     assert _variable_table(fmu) == _variable_table(tmp_path / "fmus" / "TSPDCController.fmu")
-    env_path = _path_with(tmp_path, "cmake")
-    env = {k: v for k, v in os.environ.items() if k != "CC"}
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**env, "PATH": env_path})
-    assert r.returncode == 2
-    assert r.stderr.startswith("error: no C compiler found") and r.stderr.count("\n") == 1
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("PATH", _path_with(tmp_path, "cmake"))
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: no C compiler found") and err.count("\n") == 1
 
 
 # --------------------------------------------------------------------------- speed
