@@ -324,20 +324,23 @@ def test_bad_archives_are_refused_with_one_line(ssp, tmp_path):
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 
-def test_cosim_run_writes_the_ssp_and_it_runs_elsewhere(fmu_dir, tmp_path, in_process):
+def test_cosim_run_writes_the_ssp_and_it_runs_elsewhere(fmu_dir, tmp_path, in_process, monkeypatch):
     """The default pair's assembly (what `cosim run` does before it runs) writes
     fmus/SystemStructure.ssp; moved away from the FMUs, the archive gives the same run as the
     module's (which ran an archive written by write_ssp), to the last bit."""
+    from cosim.cli import run as run_cli
     from cosim.cli.main import build_parser
-    from cosim.cli.run import assemble
+
+    # the session's FMUs stand for the ones `cosim run` would have built (not --no-build: that writes nothing)
+    monkeypatch.setattr(run_cli, "_build_defaults", lambda *a, **k: None)
 
     work = tmp_path / "fmus"
     work.mkdir()
     for name in ("ArmPlant.fmu", "TSPDCController.fmu"):
         (work / name).write_bytes((fmu_dir / name).read_bytes())
-    args = build_parser().parse_args(["run", "--fmus", str(work), "--no-build", "--t-end", str(T_END)])
+    args = build_parser().parse_args(["run", "--fmus", str(work), "--t-end", str(T_END)])
     said = []
-    assemble(args, say=said.append)
+    run_cli.assemble(args, say=said.append)
     assert said == [f"wrote {work / SSD_NAME} and {work / 'SystemStructure.ssp'}"]
     moved = tmp_path / "elsewhere" / "arm.ssp"
     moved.parent.mkdir()

@@ -63,7 +63,8 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_build(args) -> int:
-    """Build both FMUs from a design file (or the default design)."""
+    """Build the FMUs from a design file (or the default design), document them, and lay them out
+    for the FMI cross-check when asked."""
     from control_design.design import design_to_dict
     from cosim.build.pythonfmus import build_controller, build_plant
 
@@ -77,24 +78,29 @@ def cmd_build(args) -> int:
             print(f"wrote {plant}")
             controller = build_controller(design_to_dict(design), out)
             print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
+            built = [plant, controller]
             if args.c_plant:
                 from cosim.build.native import build_c_plant
 
-                print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
-            _document(out, plant, controller, args.cross_check)
+                built.append(build_c_plant(out, python_fmu=plant))
+                print(f"wrote {built[-1]} (native C plant, same interface as ArmPlant)")
+            if args.c_controller:
+                from cosim.build.native import build_c_controller
+
+                built.append(build_c_controller(design_to_dict(design), out, python_fmu=controller))
+                print(f"wrote {built[-1]} (native C controller, same interface as TSPDCController)")
+            _document(built, plant, controller, args.cross_check)
     except OSError as e:
         raise CLIError(f"cannot write the FMUs into {out}: {e.strerror or e}") from None
     return 0
 
 
-def _document(out, plant, controller, cross_check: str | None) -> None:
-    """Give every FMU in ``out`` its documentation/ and reference result; lay them out for the FMI
-    cross-check into ``cross_check`` when given, and validate that folder with fmpy."""
-    from pathlib import Path
-
+def _document(fmus: list, plant, controller, cross_check: str | None) -> None:
+    """Give each FMU this build wrote its documentation/ and reference result (other FMUs in the
+    folder are left as they are); lay them out for the FMI cross-check into ``cross_check`` when
+    given, and validate that folder with fmpy."""
     from cosim.build.fmudoc import document_fmus, validate_cross_check, write_cross_check
 
-    fmus = sorted(Path(out).glob("*.fmu"))
     for d in document_fmus(fmus, plant, controller):
         print(f"documented {d.path} (+{(d.size_after - d.size_before) / 1024:.0f} kB: documentation/index.html, "
               f"the reference result and its plot)")
@@ -143,6 +149,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", default="fmus", help="output folder (default fmus/)")
     p.add_argument("--c-plant", action="store_true",
                    help="also compile ArmPlantC.fmu, the plant in C (needs cmake and a C compiler)")
+    p.add_argument("--c-controller", action="store_true",
+                   help="also compile TSPDCControllerC.fmu, the controller of the same design in C "
+                   "(needs cmake and a C compiler)")
     p.add_argument("--cross-check", metavar="DIR",
                    help="also lay the FMUs out in DIR as the FMI cross-check repository expects "
                    "(fmus/2.0/cs/<platform>/ts-pdc-cosim/<version>/<Model>/ with <Model>.fmu, _ref.csv, _ref.opt, "
