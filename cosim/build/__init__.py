@@ -1,8 +1,10 @@
 """Making the FMUs: the pythonfmu builds (plant, T–S and linear controllers), the native C
-builds, and the interface tables of the docs generated from the built FMUs.
+builds, the closed-loop container ArmLoop.fmu, and the interface tables of the docs generated
+from the built FMUs.
 
 Host-side code. May import the runtime packages (whose sources it bundles), fmpy (headers,
-model descriptions) and ``control_design``; never the master, the checker, analysis or the CLI.
+model descriptions), fmu-manipulation-toolbox (the container) and ``control_design.scenario``;
+never the master, the checker, analysis or the CLI.
 """
 
 
