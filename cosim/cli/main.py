@@ -63,7 +63,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_build(args) -> int:
-    """Build both FMUs from a design file (or the default design)."""
+    """Build both FMUs from a design file (or the default design), and ArmLoop.fmu with --closed-loop."""
     from control_design.design import design_to_dict
     from cosim.build.pythonfmus import build_controller, build_plant
 
@@ -75,10 +75,17 @@ def cmd_build(args) -> int:
             print(f"wrote {plant}")
             controller = build_controller(design_to_dict(design), out)
             print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
+            loop_plant = plant  # the plant inside ArmLoop.fmu: the C one when it is built
             if args.c_plant:
                 from cosim.build.native import build_c_plant
 
-                print(f"wrote {build_c_plant(out, python_fmu=plant)} (native C plant, same interface as ArmPlant)")
+                loop_plant = build_c_plant(out, python_fmu=plant)
+                print(f"wrote {loop_plant} (native C plant, same interface as ArmPlant)")
+            if args.closed_loop:
+                from cosim.build.closed_loop import build_closed_loop
+
+                print(f"wrote {build_closed_loop(loop_plant, controller, out)} (closed loop: {controller.name} "
+                      f"then {loop_plant.name}, one FMI 2.0 co-simulation FMU)")
     except OSError as e:
         raise CLIError(f"cannot write the FMUs into {out}: {e.strerror or e}") from None
     return 0
@@ -120,6 +127,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", default="fmus", help="output folder (default fmus/)")
     p.add_argument("--c-plant", action="store_true",
                    help="also compile ArmPlantC.fmu, the plant in C (needs cmake and a C compiler)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="also build ArmLoop.fmu: controller and plant (ArmPlantC with --c-plant) in closed loop "
+                   "as one FMU, input theta_ref, outputs the six states and tau_in (fmu-manipulation-toolbox)")
     add_design_arguments(p)
     p.set_defaults(func=cmd_build)
 
