@@ -105,7 +105,7 @@ def check_interface(role: str, fmu: str | Path):
 
 def build_closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
                       x0: Sequence[float] = PAPER_X0, step: float = PAPER_STEP, stop_time: float = PAPER_T_END,
-                      name: str = LOOP_NAME) -> Path:
+                      name: str = LOOP_NAME, sequential: bool = True) -> Path:
     """Wrap a plant and a controller into one closed-loop FMI 2.0 co-simulation FMU.
 
     Parameters
@@ -124,6 +124,10 @@ def build_closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, out_dir
         Stop time of the DefaultExperiment (s).
     name : str
         File name (without ``.fmu``) and model identifier.
+    sequential : bool
+        The library's sequential mode (the default, and the only one equal to ``cosim run``);
+        False builds its parallel mode, every FMU stepped from the previous exchange, to measure it
+        (``bench/closed_loop.py``).
 
     Returns
     -------
@@ -171,7 +175,7 @@ def build_closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, out_dir
             for s, value in zip(STATE_NAMES, x0):
                 c.add_input(INITIAL[s], p, INITIAL[s])
                 c.add_start_value(p, INITIAL[s], repr(float(value)))
-            c.make_fmu(f"{name}.fmu", step, sequential=True)
+            c.make_fmu(f"{name}.fmu", step, sequential=sequential)
             if problems.errors:
                 raise BuildError(f"fmu-manipulation-toolbox: {problems.errors[0]}")
             _write_with_units(stage / f"{name}.fmu", target, mds)
