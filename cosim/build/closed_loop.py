@@ -17,7 +17,7 @@ Two things are set beyond the library's defaults, each for a reason:
 
 fmpy's own container (``fmpy.container_fmu``, 0.1.0) was measured and not used: with
 ``parallelDoStep=False`` it steps every FMU and exchanges afterwards (one step of delay, like
-Jacobi) and, on this pair, fails at t = 0.235 s (docs/fmus.md, "ArmLoop.fmu").
+Jacobi) and, on this pair, fails at t = 0.255 s (docs/fmus.md, "ArmLoop.fmu").
 """
 
 from __future__ import annotations
