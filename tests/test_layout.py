@@ -30,7 +30,8 @@ ALLOWED = {
     "controller_lin": ({"fmu_common", "plant_fmu", "controller_fmu"}, {"pythonfmu"}),
     "control_design": ({"atomicio", "plant_fmu", "controller_fmu"}, {"numpy", "scipy", "cvxpy"}),
     "cosim.master": ({"atomicio"}, {"fmpy", "numpy", "libcosimpy"}),
-    "cosim.build": (RUNTIME | {"atomicio"}, {"fmpy", "numpy", "pythonfmu"}),
+    "cosim.build": (RUNTIME | {"atomicio", "control_design.scenario"},
+                    {"fmpy", "numpy", "pythonfmu", "fmu_manipulation_toolbox"}),
     # documentation and reference results of built FMUs: runs them with the master, plots with matplotlib
     "cosim.build.fmudoc": ({"atomicio", "control_design.scenario", "cosim.build", "cosim.master"},
                            {"fmpy", "numpy", "matplotlib"}),

@@ -79,16 +79,25 @@ def cmd_build(args) -> int:
             controller = build_controller(design_to_dict(design), out)
             print(f"wrote {controller} ({design.ts.structure}, {design.ts.n_rules} rules)")
             built = [plant, controller]
+            loop_plant, loop_controller = plant, controller  # inside ArmLoop.fmu: the C ones when they are built
             if args.c_plant:
                 from cosim.build.native import build_c_plant
 
-                built.append(build_c_plant(out, python_fmu=plant))
-                print(f"wrote {built[-1]} (native C plant, same interface as ArmPlant)")
+                loop_plant = build_c_plant(out, python_fmu=plant)
+                built.append(loop_plant)
+                print(f"wrote {loop_plant} (native C plant, same interface as ArmPlant)")
             if args.c_controller:
                 from cosim.build.native import build_c_controller
 
-                built.append(build_c_controller(design_to_dict(design), out, python_fmu=controller))
-                print(f"wrote {built[-1]} (native C controller, same interface as TSPDCController)")
+                loop_controller = build_c_controller(design_to_dict(design), out, python_fmu=controller)
+                built.append(loop_controller)
+                print(f"wrote {loop_controller} (native C controller, same interface as TSPDCController)")
+            if args.closed_loop:
+                from cosim.build.closed_loop import build_closed_loop
+
+                built.append(build_closed_loop(loop_plant, loop_controller, out))
+                print(f"wrote {built[-1]} (closed loop: {loop_controller.name} then {loop_plant.name}, "
+                      "one FMI 2.0 co-simulation FMU)")
             _document(built, plant, controller, args.cross_check)
     except OSError as e:
         raise CLIError(f"cannot write the FMUs into {out}: {e.strerror or e}") from None
@@ -156,6 +165,10 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="also lay the FMUs out in DIR as the FMI cross-check repository expects "
                    "(fmus/2.0/cs/<platform>/ts-pdc-cosim/<version>/<Model>/ with <Model>.fmu, _ref.csv, _ref.opt, "
                    "_in.csv and a ReadMe.md) and check DIR with fmpy's cross-check validation")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="also build ArmLoop.fmu: controller and plant (the C ones with --c-plant, --c-controller) in "
+                   "closed loop as one FMU, input theta_ref, outputs the six states and tau_in "
+                   "(fmu-manipulation-toolbox)")
     add_design_arguments(p)
     p.set_defaults(func=cmd_build)
 

@@ -246,7 +246,15 @@ class Component:
         return step
 
     def instantiate(self, logging_on: bool = True) -> None:
-        self.call("instantiate", self.slave.instantiate, callbacks=self.messages.callbacks, loggingOn=logging_on)
+        """fmi2Instantiate. An instance that is returned is used even if an error was logged on the
+        way (fmi2Instantiate has no status: it fails by returning NULL, which raises FMUError).
+        fmu-manipulation-toolbox's container logs an unformatted error while it instantiates and
+        then works; its message stays in the log."""
+        n = len(self.log)
+        try:
+            self.slave.instantiate(callbacks=self.messages.callbacks, loggingOn=logging_on)
+        except Exception as e:  # noqa: BLE001 - fmpy raises a plain Exception when fmi2Instantiate returns NULL
+            raise FMUError(f"{self.name}: instantiate failed ({e}): {self.messages.said(n)}") from None
         self._instantiated = True
 
     def setup(self, start_time: float = 0.0, stop_time: float | None = None) -> None:
