@@ -34,6 +34,8 @@ from xml.etree import ElementTree as ET
 
 from atomicio.files import atomic_path
 from cosim.build import BuildError
+from cosim.build.metadata import generation_tool as project_tool
+from cosim.build.metadata import provenance_attributes
 from cosim.build.pythonfmus import build_plant
 
 #: All C code: CMakeLists.txt, the shared layer fmi2/, one folder per model.
@@ -257,7 +259,7 @@ def c_model_description(md_xml: bytes, guid: str, generation_tool: str, *,
     root = ET.fromstring(md_xml)
     root.set("modelName", model_identifier)
     root.set("guid", guid)
-    root.set("generationTool", generation_tool)
+    root.attrib.update({**provenance_attributes(), "generationTool": generation_tool})  # this build's, not the twin's
     root.set("generationDateAndTime", datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
     description = root.get("description")
     root.set("description", f"{description} (native C implementation)" if description else "native C implementation")
@@ -425,7 +427,7 @@ def build_c_fmu(model: CModel, out_dir: str | Path, *, native_dir: str | Path | 
         if not library.is_file():
             raise BuildError(f"the build made no {library.name}")
         compiler = re.search(r"The C compiler identification is (.+)", configured)
-        tool = f"ts-pdc-cosim cosim/build/native.py (CMake, {compiler.group(1).strip() if compiler else 'C compiler'})"
+        tool = project_tool(f"cosim/build/native.py, CMake, {compiler.group(1).strip() if compiler else 'C compiler'}")
         md = c_model_description(md_twin, guid, tool, model_identifier=ident,
                                  source_files=(LAYER_SOURCE, f"{model.model_dir.name}/{MODEL_FILE}"))
         fmu = out / f"{ident}.fmu"

@@ -27,6 +27,7 @@ import plant_fmu
 from atomicio.files import atomic_path
 from controller_fmu.interface import controller_units, gain_name, gain_unit
 from cosim.build import BuildError
+from cosim.build.metadata import provenance_attributes
 from plant_fmu.interface import INTEGRATOR_PARAMETERS, UNIT_DEFINITIONS, plant_units
 from plant_fmu.model import STATE_NAMES, STATE_UNITS, ArmParams
 
@@ -94,9 +95,13 @@ def finish_model_description(xml: bytes, units: dict[str, str], starts: dict[str
     the ``starts`` given with 17 significant digits (pythonfmu writes 16, which does
     not round-trip every double).
 
+    Also stamps the project's version, license, copyright and generationTool (with pythonfmu's,
+    which it replaces) on fmiModelDescription.
+
     Raises BuildError when a Real has no known unit or a variable no description.
     """
     root = ET.fromstring(xml)
+    root.attrib.update(provenance_attributes(root.get("generationTool", "")))
     used = set()
     for sv in root.iter("ScalarVariable"):
         name = sv.get("name")
