@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("atomicio", "fmu_common", "plant_fmu", "controller_fmu", "controller_lin", "control_design", "cosim")
+PACKAGES = ("atomicio", "fmu_common", "plant_fmu", "controller_fmu", "controller_lin", "control_design", "cosim",
+            "native")
 #: Other places whose code must not reach into a module's private names either.
 USERS = ("bench", "tests")
 
@@ -24,13 +25,14 @@ RUNTIME = {"fmu_common", "plant_fmu", "controller_fmu", "controller_lin"}
 #: The standard library is always allowed; a part may import itself.
 ALLOWED = {
     "atomicio": (set(), set()),
+    "native": (set(), set()),  # the C sources as package data; its __init__.py imports nothing
     "fmu_common": ({"fmu_common"}, {"pythonfmu"}),
     "plant_fmu": ({"fmu_common"}, {"pythonfmu"}),
     "controller_fmu": ({"fmu_common", "plant_fmu"}, {"pythonfmu"}),
     "controller_lin": ({"fmu_common", "plant_fmu", "controller_fmu"}, {"pythonfmu"}),
     "control_design": ({"atomicio", "plant_fmu", "controller_fmu"}, {"numpy", "scipy", "cvxpy"}),
     "cosim.master": ({"atomicio"}, {"fmpy", "numpy", "libcosimpy"}),
-    "cosim.build": (RUNTIME | {"atomicio"}, {"fmpy", "numpy", "pythonfmu"}),
+    "cosim.build": (RUNTIME | {"atomicio", "native"}, {"fmpy", "numpy", "pythonfmu"}),
     "cosim.check": ({"atomicio", "cosim.master"}, {"fmpy", "numpy"}),
     "cosim.analysis": ({"atomicio", "cosim.master", "control_design", "plant_fmu", "controller_fmu"},
                        {"numpy", "scipy", "matplotlib"}),

@@ -2,7 +2,8 @@
 builds, and the interface tables of the docs generated from the built FMUs.
 
 Host-side code. May import the runtime packages (whose sources it bundles), fmpy (headers,
-model descriptions) and ``control_design``; never the master, the checker, analysis or the CLI.
+model descriptions), ``control_design`` and ``native`` (the C sources, as files); never the master,
+the checker, analysis or the CLI.
 """
 
 

@@ -32,6 +32,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+import native
 from atomicio.files import atomic_path
 from cosim.build import BuildError
 from cosim.build.metadata import generation_tool as project_tool
@@ -39,7 +40,7 @@ from cosim.build.metadata import provenance_attributes
 from cosim.build.pythonfmus import build_plant
 
 #: All C code: CMakeLists.txt, the shared layer fmi2/, one folder per model.
-NATIVE_DIR = Path(__file__).resolve().parents[2] / "native"
+NATIVE_DIR = Path(native.__file__).resolve().parent  # package data: found in a checkout and a wheel alike
 #: The shared FMI 2.0 layer, relative to NATIVE_DIR (and to an FMU's ``sources/``).
 LAYER_FILES = ("fmi2/fmi2_model.h", "fmi2/fmi2_layer.c")
 LAYER_SOURCE = "fmi2/fmi2_layer.c"
