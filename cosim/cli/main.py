@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from control_design.scenario import PAPER_T_END
+from cosim.build.metadata import PROJECT, project_version
 from cosim.cli import compare, run, validate
 from cosim.cli.design_args import add_design_arguments, design_from_args, fmu_folder_lock, make_design
 from cosim.cli.errors import EXIT_USAGE, CLIError
@@ -91,6 +93,29 @@ def cmd_check(args) -> int:
     return check(args)
 
 
+def invoked_name(argv0: str) -> str:
+    """How the user started the command line, for usage and error lines.
+
+    Parameters
+    ----------
+    argv0 : str
+        ``sys.argv[0]``: the console script's path (``…/bin/ts-pdc-cosim``), or ``…/cosim/__main__.py``
+        under ``python -m cosim``, or ``-c``.
+
+    Returns
+    -------
+    str
+        The script's name (``ts-pdc-cosim``, without a Windows ``.exe``), or ``python -m cosim``
+        when Python ran a module, a ``.py`` file or ``-c``.
+    """
+    name = os.path.basename(argv0)
+    if name.lower().endswith(".exe"):
+        name = name[:-4]
+    if not name or name == "-c" or name.endswith(".py"):
+        return "python -m cosim"
+    return name
+
+
 class Parser(argparse.ArgumentParser):
     """argparse with the command line's own error form: one ``error:`` line (and exit status 2)."""
 
@@ -103,6 +128,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
         prog=prog or "python -m cosim",
         description="T-S fuzzy PDC control of a flexible-joint arm: LMI design, FMI 2.0 FMUs, co-simulation.",
     )
+    parser.add_argument("--version", action="version", version=f"{PROJECT} {project_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("design", help="solve the PDC LMIs and write a verified design (JSON)",
@@ -147,11 +173,12 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run one command; ``argv`` None means the process's command line (and its program name)."""
     from atomicio.files import LockBusy
     from control_design.errors import DesignError  # not control_design.synthesis: that imports cvxpy
     from cosim.build import BuildError
 
-    parser = build_parser()
+    parser = build_parser(invoked_name(sys.argv[0]) if argv is None else None)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
