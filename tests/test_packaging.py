@@ -32,7 +32,7 @@ from cosim.build import metadata as project_metadata
 from cosim.cli.main import invoked_name
 
 #: The flags of ``cosim build`` the installed wheel is exercised with: each one's FMUs are built,
-#: checked and (when a plant) run. Add "--c-controller" and "--closed-loop" here when they land.
+#: checked and (when a plant) run.
 BUILD_FLAGS = ["--c-plant", "--c-controller", "--closed-loop"]
 #: Set (to anything non-empty) to skip the slow tests below outside CI.
 SKIP_ENV = "TS_PDC_SKIP_PACKAGING"

@@ -50,7 +50,7 @@ def cmd_simulate(args) -> int:
     from cosim.analysis.plots import plot_trajectory
     from cosim.analysis.reference import simulate_continuous
 
-    validate.number_in("--t-end", args.t_end, 0.0, validate.SIMULATE_T_END_MAX, "s", open_lo=True)
+    validate.number_in("--t-end", args.t_end, validate.SIMULATE_T_END_MIN, validate.SIMULATE_T_END_MAX, "s")
     out = validate.writable_folder("--out", args.out)
     design = design_from_args(args)
     out.mkdir(parents=True, exist_ok=True)

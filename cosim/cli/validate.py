@@ -24,6 +24,9 @@ T_END_MAX = 1e5
 MAX_STEPS = 10**8
 #: Simulated time of the in-process reference (s): solve_ivp keeps every point.
 SIMULATE_T_END_MAX = 1e3
+#: The shortest reference simulation (s): a shorter one (1e-300 s) says nothing and its solver
+#: steps underflow.
+SIMULATE_T_END_MIN = 1e-3
 #: Design options: decay rate (1/s), input bound (N·m), region bounds (rad, rad/s), pole radius (1/s),
 #: initial-state entries (rad, rad/s).
 ALPHA_MAX = 1e3
