@@ -33,6 +33,7 @@ from xml.etree import ElementTree as ET
 from atomicio.files import atomic_path
 from control_design.scenario import PAPER_STEP, PAPER_T_END, PAPER_X0
 from cosim.build import BuildError
+from cosim.build.metadata import PROJECT, provenance_attributes
 from plant_fmu.model import STATE_NAMES
 
 #: File and model identifier of the closed-loop FMU.
@@ -50,6 +51,15 @@ NEEDS = {
     PLANT: {"input": (TORQUE,), "output": STATE_NAMES, "parameter": tuple(INITIAL.values())},
     CONTROLLER: {"input": (*STATE_NAMES, SET_POINT), "output": (TORQUE,)},
 }
+
+
+def _library_version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("fmu-manipulation-toolbox")
+    except metadata.PackageNotFoundError:
+        return "(version unknown)"
 
 
 def _library():
@@ -250,6 +260,10 @@ def add_units(xml: bytes, mds: dict) -> bytes:
     root.insert(cs_index + 1, unit_defs)
     root.set("description", f"{root.get('modelName')}: {mds[CONTROLLER].modelName} and {mds[PLANT].modelName} in "
              "closed loop, stepped controller first (zero-delay sample-and-hold)")
+    # ours, like every FMU we build; the container library stays named as what made it
+    root.attrib.update(provenance_attributes(f"{root.get('generationTool') or 'FMUContainer'}, "
+                                             f"fmu-manipulation-toolbox {_library_version()}"),
+                       author=PROJECT)  # the library puts the login name of whoever built it
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
