@@ -35,6 +35,10 @@ from atomicio.files import atomic_path
 # _Op and _bind; keep them together.
 OP_SET, OP_STEP, OP_GET_REAL, OP_GET_BOOL = 0, 1, 2, 3
 
+#: Macro steps per call of the routine. Rows reach the master's sink a block at a time: with
+#: RowSink's flush_every (200) rows a block, a crash leaves the same rows on disk as the Python loop.
+BLOCK = 200
+
 C_SOURCE = r"""
 #include <stddef.h>
 #include <sys/types.h>
@@ -196,8 +200,9 @@ class Stepper:
     columns, updated in place as the FMUs are read (the Python loop's ``u.values``).
     """
 
-    def __init__(self, lib: ctypes.PyDLL, units, ordering: str, t0: float, h: float):
+    def __init__(self, lib: ctypes.PyDLL, units, ordering: str, t0: float, h: float, error=Exception):
         self._fn = lib.fast_steps
+        self.units, self._error = units, error
         self.t0, self.h = t0, h
         offsets, n_out = {}, 0
         for u in units:
@@ -268,6 +273,32 @@ class Stepper:
         if what is None:
             what = f"doStep at t = {self.t0 + k * self.h:g} s"
         u.comp._failed(what, function, status, log_n)
+
+    def rows(self, n_steps: int):
+        """The rows of steps 0 … n_steps-1, as lists of floats, computed :data:`BLOCK` at a time.
+
+        A call that stopped the routine is judged by :meth:`judge`: when it raised (``error``, the
+        FMUError class), the rows completed before its step are yielded and then it is raised;
+        otherwise the step goes on. At the end the units' ``values`` are the last outputs read."""
+        block = np.empty((BLOCK, self.width))
+        k = 0
+        while k < n_steps:
+            kb, k1, c0, failure = k, min(k + BLOCK, n_steps), 0, None
+            while True:
+                k, stop = self.steps(block, kb, k, k1, c0)
+                if stop is None:
+                    break
+                op, status, log_n = stop
+                try:
+                    self.judge(k, op, status, log_n)
+                except self._error as e:
+                    failure = e
+                    break
+                c0 = op + 1
+            yield from block[:k - kb].tolist()
+            if failure is not None:
+                raise failure
+        self.values_of(self.units)
 
     def values_of(self, units) -> None:
         """Copy the state back into the units' ``values`` (lists of floats, as the loop keeps them)."""

@@ -130,8 +130,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     A non-OK status stops the run: ``Result.error`` holds the FMU's message and the rows
     computed so far are kept. Problems found before any step raise SystemError_.
     When every component is a native FMU and there is no schedule, the macro steps run in a
-    compiled routine (:mod:`cosim.master.fastloop`: the same calls, rows and errors, blocks of
-    :data:`FAST_BLOCK` steps); ``native=False`` keeps them in Python.
+    compiled routine (:mod:`cosim.master.fastloop`: the same calls, rows and errors, in
+    blocks of steps); ``native=False`` keeps them in Python.
     """
     if ordering not in ORDERINGS:
         raise SystemError_(f"unknown ordering {ordering!r}; use one of {', '.join(ORDERINGS)}")
@@ -181,13 +181,19 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
             if lib is None:
                 result.warnings.append(f"macro steps run in Python: {fastloop.why_not()}")
             else:
-                fast = fastloop.Stepper(lib, units, ordering, t0, step)
+                fast = fastloop.Stepper(lib, units, ordering, t0, step, FMUError)
         try:
-            if fast is not None:
-                last, done, failure = _run_fast(fast, units, n_steps, result.rows if keep_rows else None,
-                                                sink_row, progress)
-                if failure is not None:
-                    raise failure
+            # the native loop's rows, handled as the Python loop below handles its own
+            for k, row in enumerate(fast.rows(n_steps) if fast is not None else ()):
+                last = row
+                done += 1
+                if append is not None:
+                    append(row)
+                if sink_row is not None:
+                    sink_row(row)
+                if progress and time.perf_counter() - last_report > 0.5:
+                    progress((k + 1) / n_steps)
+                    last_report = time.perf_counter()
             for k in range(n_steps if fast is None else 0):
                 t = t0 + k * step
                 row = [t]
@@ -238,48 +244,6 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     if progress:
         progress(1.0)
     return result
-
-
-#: Macro steps per call of the native routine: rows reach ``sink`` a block at a time, and a block
-#: of RowSink.flush_every (200) rows leaves the same rows on disk after a crash as the Python loop.
-FAST_BLOCK = 200
-
-
-def _run_fast(fast: fastloop.Stepper, units, n_steps: int, keep: list | None, sink_row, progress):
-    """The macro-step loop of :func:`run` in :mod:`cosim.master.fastloop`.
-
-    Returns ``(last row, rows done, FMUError or None)``. A call that stopped the routine (non-OK
-    status or a log message) is judged as the raw channels judge it: an FMUError ends the run with
-    the rows completed before its step; otherwise the step resumes with the next call."""
-    block = np.empty((FAST_BLOCK, fast.width))
-    last_report = time.perf_counter()
-    last, done, failure, k = [], 0, None, 0
-    while k < n_steps and failure is None:
-        kb, k1, c0 = k, min(k + FAST_BLOCK, n_steps), 0
-        while True:
-            k, stop = fast.steps(block, kb, k, k1, c0)
-            if stop is None:
-                break
-            op, status, log_n = stop
-            try:
-                fast.judge(k, op, status, log_n)
-            except FMUError as e:
-                failure = e
-                break
-            c0 = op + 1
-        rows = block[:k - kb].tolist()  # the rows completed, also those before a failed step
-        if rows:
-            last, done = rows[-1], done + len(rows)
-            if keep is not None:
-                keep += rows
-            if sink_row is not None:
-                for row in rows:
-                    sink_row(row)
-        if progress and time.perf_counter() - last_report > 0.5:
-            progress(k / n_steps)
-            last_report = time.perf_counter()
-    fast.values_of(units)
-    return last, done, failure
 
 
 def _check_values(system: System, values: dict, schedule: Schedule | None) -> list[str]:
