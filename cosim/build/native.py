@@ -185,8 +185,9 @@ def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDEN
         C header text: ``MODEL_IDENTIFIER``, ``MODEL_GUID``, ``MODEL_N_VARS``, the extra
         defines, ``VR_<name>``, ``START_<name>`` and ``UNIT_<name>`` macros (``<name>`` is
         :func:`c_name` of the variable's name), and the table ``MODEL_VARS`` of FMI names
-        indexed by value reference (defined only where ``MODEL_VARS_DEFINE`` is, i.e. in
-        fmi2_layer.c).
+        indexed by value reference with the lists ``MODEL_REAL_INPUTS`` / ``MODEL_REAL_OUTPUTS``
+        (``MODEL_N_REAL_INPUTS`` / ``MODEL_N_REAL_OUTPUTS`` of them, ascending), defined only
+        where ``MODEL_VARS_DEFINE`` is, i.e. in fmi2_layer.c.
 
     Raises
     ------
@@ -244,6 +245,14 @@ def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDEN
             lines.append(f'#define UNIT_{cname} "{v["unit"]}"')
         codes = (_TYPE_CODES[v["type"]], _CAUSALITY_CODES[v["causality"]], _VARIABILITY_CODES[v["variability"]])
         table.append(f'    {{"{name}", \'{codes[0]}\', \'{codes[1]}\', \'{codes[2]}\'}},')
+    # The Real inputs and outputs, ascending: doStep checks them without a scan of every variable.
+    # Each array has one unused last entry, so that none is empty (C has no zero-length arrays).
+    lists = []
+    for what, causality in (("INPUTS", "input"), ("OUTPUTS", "output")):
+        vrs = [v["vr"] for v in variables if v["type"] == "Real" and v["causality"] == causality]
+        lists += [f"#define MODEL_N_REAL_{what} {len(vrs)}",
+                  f"static const fmi2ValueReference MODEL_REAL_{what}[MODEL_N_REAL_{what} + 1] = "
+                  f"{{{', '.join(f'{vr}u' for vr in vrs + [0])}}};"]
     lines += [
         "",
         "#ifdef MODEL_VARS_DEFINE",
@@ -251,6 +260,8 @@ def generate_header(md_xml: bytes, guid: str, model_identifier: str = MODEL_IDEN
         "const ModelVariable MODEL_VARS[MODEL_N_VARS] = {",
         *table,
         "};",
+        "/* the Real inputs and outputs by value reference, ascending (and one unused last entry) */",
+        *lists,
         "#endif",
         "",
         "#endif",

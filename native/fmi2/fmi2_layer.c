@@ -686,9 +686,9 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serialized
  * project's Python FMUs check theirs: a NaN torque would otherwise integrate into a NaN state. */
 static long non_finite_input(const Instance *c, double *value)
 {
-    fmi2ValueReference vr;
-    for (vr = 0; vr < MODEL_N_VARS; ++vr) {
-        if (MODEL_VARS[vr].causality != 'i' || MODEL_VARS[vr].type != 'R') continue;
+    size_t k;
+    for (k = 0; k < MODEL_N_REAL_INPUTS; ++k) { /* ascending: the first, as a scan of all would find */
+        const fmi2ValueReference vr = MODEL_REAL_INPUTS[k];
         if (model_get_real(c->m, vr, value) == 0 && !isfinite(*value)) return (long)vr;
     }
     return -1;
@@ -698,9 +698,9 @@ static long non_finite_input(const Instance *c, double *value)
  * in the Python FMUs (a NaN or inf passed on with fmi2OK would only fail somewhere else). */
 static long non_finite_output(const Instance *c, double *value)
 {
-    fmi2ValueReference vr;
-    for (vr = 0; vr < MODEL_N_VARS; ++vr) {
-        if (MODEL_VARS[vr].causality != 'o' || MODEL_VARS[vr].type != 'R') continue;
+    size_t k;
+    for (k = 0; k < MODEL_N_REAL_OUTPUTS; ++k) { /* ascending: the first, as a scan of all would find */
+        const fmi2ValueReference vr = MODEL_REAL_OUTPUTS[k];
         if (model_get_real(c->m, vr, value) == 0 && !isfinite(*value)) return (long)vr;
     }
     return -1;

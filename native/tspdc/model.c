@@ -387,9 +387,19 @@ static double *real_slot(ModelData *m, fmi2ValueReference vr)
 int model_get_real(const ModelData *m, fmi2ValueReference vr, fmi2Real *value)
 {
     const double *slot;
+    const fmi2ValueReference first = vr - VR_WEIGHT[0]; /* unsigned: wraps above N_RULES below w[1] */
     int j;
     if (vr == VR_tau_in) {
         *value = m->tau_in;
+        return 0;
+    }
+    if (first < N_RULES && VR_WEIGHT[first] == vr) { /* w[1] … w[r] numbered in a row: no scan per read */
+        *value = m->w[first];
+        return 0;
+    }
+    slot = real_slot((ModelData *)m, vr); /* only read; a weight has no slot */
+    if (slot != NULL) {
+        *value = *slot;
         return 0;
     }
     for (j = 0; j < N_RULES; ++j) {
@@ -398,10 +408,7 @@ int model_get_real(const ModelData *m, fmi2ValueReference vr, fmi2Real *value)
             return 0;
         }
     }
-    slot = real_slot((ModelData *)m, vr); /* only read */
-    if (slot == NULL) return 1;
-    *value = *slot;
-    return 0;
+    return 1;
 }
 
 int model_set_real(ModelData *m, fmi2ValueReference vr, fmi2Real value)
