@@ -274,8 +274,8 @@ class Stepper:
             what = f"doStep at t = {self.t0 + k * self.h:g} s"
         u.comp._failed(what, function, status, log_n)
 
-    def rows(self, n_steps: int):
-        """The rows of steps 0 … n_steps-1, as lists of floats, computed :data:`BLOCK` at a time.
+    def blocks(self, n_steps: int):
+        """The rows of steps 0 … n_steps-1 (lists of floats), in lists of up to :data:`BLOCK`.
 
         A call that stopped the routine is judged by :meth:`judge`: when it raised (``error``, the
         FMUError class), the rows completed before its step are yielded and then it is raised;
@@ -295,7 +295,7 @@ class Stepper:
                     failure = e
                     break
                 c0 = op + 1
-            yield from block[:k - kb].tolist()
+            yield block[:k - kb].tolist()
             if failure is not None:
                 raise failure
         self.values_of(self.units)

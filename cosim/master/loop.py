@@ -183,17 +183,25 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
             else:
                 fast = fastloop.Stepper(lib, units, ordering, t0, step, FMUError)
         try:
-            # the native loop's rows, handled as the Python loop below handles its own
-            for k, row in enumerate(fast.rows(n_steps) if fast is not None else ()):
-                last = row
-                done += 1
-                if append is not None:
-                    append(row)
-                if sink_row is not None:
-                    sink_row(row)
-                if progress and time.perf_counter() - last_report > 0.5:
-                    progress((k + 1) / n_steps)
-                    last_report = time.perf_counter()
+            # the native loop's rows, handled as the Python loop below handles its own (a block at
+            # once when nothing is to be done per row)
+            for rows in fast.blocks(n_steps) if fast is not None else ():
+                if sink_row is None and not progress:
+                    if rows:
+                        last, done = rows[-1], done + len(rows)
+                        if append is not None:
+                            result.rows += rows
+                    continue
+                for row in rows:
+                    last = row
+                    done += 1
+                    if append is not None:
+                        append(row)
+                    if sink_row is not None:
+                        sink_row(row)
+                    if progress and time.perf_counter() - last_report > 0.5:
+                        progress(done / n_steps)
+                        last_report = time.perf_counter()
             for k in range(n_steps if fast is None else 0):
                 t = t0 + k * step
                 row = [t]
