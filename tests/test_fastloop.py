@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from test_c_layer import GAIN_C, write_gain
@@ -96,8 +97,9 @@ def _same(fast: loop.Result, slow: loop.Result) -> None:
 def test_the_compiled_routine_is_cached_and_the_fmus_qualify(gains, component):
     lib = fastloop.library()
     assert lib is not None and Path(lib._name).parent == fastloop.cache_dir()
-    unit = loop._Unit("a", component(gains(), "a"), _pair(gains(), gains()))
+    unit = SimpleNamespace(comp=component(gains(), "a"))  # what eligible looks at of a loop unit
     assert fastloop.eligible([unit])
+    assert not unit.comp.md.coSimulation.needsExecutionTool
 
 
 @pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])

@@ -9,7 +9,7 @@ the connected inputs from the sources' last outputs, fmi2DoStep(t, h, fmi2True),
 fmi2GetBoolean of the outputs), for a block of steps at a time, and writes the rows the loop would
 record into a float64 buffer. It stops at the first call that returns a non-OK status *or* during
 which the FMU logged anything (the test of the raw channels of :class:`cosim.master.fmu.Component`):
-the caller then judges that call with the same ``Component._failed`` and, when it is not an error,
+the caller then judges that call with the same ``Component.judge_raw`` and, when it is not an error,
 resumes with the next call. Results, error messages and the rows kept are those of the Python loop
 (``tests/test_fastloop.py`` holds it to it).
 
@@ -272,7 +272,7 @@ class Stepper:
         u, what, function = self.what[op]
         if what is None:
             what = f"doStep at t = {self.t0 + k * self.h:g} s"
-        u.comp._failed(what, function, status, log_n)
+        u.comp.judge_raw(what, function, status, log_n)
 
     def blocks(self, n_steps: int):
         """The rows of steps 0 … n_steps-1 (lists of floats), in lists of up to :data:`BLOCK`.

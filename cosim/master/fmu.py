@@ -181,6 +181,12 @@ class Component:
         if self._errors_from_log and self.messages.errors_since(n):
             raise FMUError(f"{self.name}: {what} logged an error: {self.messages.said(n)}")
 
+    def judge_raw(self, what: str, function: str, status: int, n: int) -> None:
+        """Judge a raw call of ``function`` that returned ``status`` or logged (the log had ``n``
+        messages before it) as the raw channels below do: FMUError if it failed (for a master that
+        makes the calls itself, e.g. :mod:`cosim.master.fastloop`)."""
+        self._failed(what, function, status, n)
+
     # -- raw channels for a master's inner loop ----------------------------------------------------
     # fmpy's getReal/setReal build two ctypes arrays and a list per call and convert every
     # argument through argtypes; these bind the value references and the arrays once and call
