@@ -189,3 +189,21 @@ def test_no_compiler_falls_back_to_python_with_a_note(gains, monkeypatch):
     assert r.rows == slow.rows
     assert r.warnings == ["macro steps run in Python: no C compiler (cc, gcc, clang or $CC) to build the native "
                           "stepping routine"]
+
+
+def test_the_header_lists_the_real_inputs_and_outputs_the_layer_checks(gain):
+    # model_vars.h's per-causality lists (what doStep checks for NaN/inf instead of a scan of every
+    # variable) against fmpy's reading of the FMU's modelDescription.xml
+    import re
+    import zipfile
+
+    from fmpy import read_model_description
+
+    header = zipfile.ZipFile(gain).read("sources/model_vars.h").decode()
+    md = read_model_description(str(gain))
+    for what, causality in (("INPUTS", "input"), ("OUTPUTS", "output")):
+        want = sorted(v.valueReference for v in md.modelVariables if v.type == "Real" and v.causality == causality)
+        n = int(re.search(rf"#define MODEL_N_REAL_{what} (\d+)", header).group(1))
+        listed = re.search(rf"MODEL_REAL_{what}\[MODEL_N_REAL_{what} \+ 1\] = {{([^}}]*)}};", header).group(1)
+        assert n == len(want) and [int(x.strip().rstrip("u")) for x in listed.split(",")][:n] == want
+    assert want == [3, 4]  # y and t_step; n_steps is an Integer
