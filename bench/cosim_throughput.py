@@ -6,6 +6,10 @@ and real-time factor of
     (c) OSP libcosim with the same FMUs (Jacobi only), next to cosim's Jacobi at the same step
     (d) the same sampled-data loop in-process without FMI: plain calls of the plant integrator
         (plant_fmu.integrator) and the PDC law (controller_fmu.pdc), rows recorded as cosim does
+    (e) cosim, the native pair (ArmPlantC + TSPDCControllerC, Gauss–Seidel): both FMUs native, so
+        the master steps them in its compiled routine (cosim.master.fastloop)
+    (f) ArmLoop.fmu (the two C FMUs in one fmu-manipulation-toolbox container) as cosim's one
+        component, and (f') the same FMU under fmpy.simulate_fmu (its whole run as "loop")
 
 at h = 1e-3 s and h = 1e-4 s. The default design's one-step-delay (Jacobi) loop is unstable at
 h = 1e-3 s, so (c) runs at h = 5e-4 s and 1e-4 s; at 1e-3 s it is timed from rest only (x0 = 0:
@@ -43,26 +47,54 @@ T_END = 3.0
 X0_PAPER = {"plant": {"theta_arm_0": PAPER_START["plant"]["theta_arm_0"]}}
 #: The FMU's per-step target (issue): at least 25x real time at h = 1e-3 s for the Python pair.
 TARGET_RTF = 25.0
+#: The native pair's target (issue): at least 150x real time at h = 1e-3 s under cosim's master.
+TARGET_NATIVE_RTF = 150.0
 
 
 def build_fmus(out: Path) -> Path:
-    """The default design, ArmPlant.fmu, TSPDCController.fmu and ArmPlantC.fmu into ``out``."""
+    """The default design, ArmPlant.fmu, TSPDCController.fmu, ArmPlantC.fmu, TSPDCControllerC.fmu
+    and ArmLoop.fmu (the two C FMUs in a container) into ``out``."""
     from control_design.conditions import DesignOptions
     from control_design.design import design_to_dict
     from control_design.synthesis import synthesize
     from control_design.tsmodel import build_ts_model
-    from cosim.build.native import build_c_plant
+    from cosim.build.closed_loop import build_closed_loop
+    from cosim.build.native import build_c_controller, build_c_plant
     from cosim.build.pythonfmus import build_controller, build_plant
 
+    design = design_to_dict(synthesize(build_ts_model(), DesignOptions()))
     plant = build_plant(out)
-    build_controller(design_to_dict(synthesize(build_ts_model(), DesignOptions())), out)
-    build_c_plant(out, python_fmu=plant)
+    controller = build_controller(design, out)
+    c_plant = build_c_plant(out, python_fmu=plant)
+    c_controller = build_c_controller(design, out, python_fmu=controller)
+    build_closed_loop(c_plant, c_controller, out)
     return out
 
 
-def _system(fmus: Path, plant: str) -> System:
-    components = {"controller": fmus / "TSPDCController.fmu", "plant": fmus / plant}
+def _system(fmus: Path, plant: str, controller: str = "TSPDCController.fmu") -> System:
+    components = {"controller": fmus / controller, "plant": fmus / plant}
     return System(components, connect_by_name(components))
+
+
+def once_loop_fmu(fmus: Path, h: float) -> dict:
+    """(f): ArmLoop.fmu as the one component of a cosim run (its input theta_ref left at 0)."""
+    system = System({"loop": fmus / "ArmLoop.fmu"}, [])
+    result = run(system, T_END, h, start_values={"loop": dict(X0_PAPER["plant"])})
+    if result.error:
+        raise RuntimeError(f"cosim run of ArmLoop.fmu failed: {result.error}")
+    return {"loop_s": result.loop_time_s, "run_s": result.wall_time_s,
+            "theta_arm_end": result.column("loop.theta_arm")[-1]}
+
+
+def once_loop_fmpy(fmus: Path, h: float) -> dict:
+    """(f'): ArmLoop.fmu under fmpy.simulate_fmu (no split of its run: loop_s is all of it)."""
+    from fmpy import simulate_fmu
+
+    t = time.perf_counter()
+    r = simulate_fmu(str(fmus / "ArmLoop.fmu"), stop_time=T_END, step_size=h, output_interval=h,
+                     start_values=dict(X0_PAPER["plant"]), output=["theta_arm"])
+    wall = time.perf_counter() - t
+    return {"loop_s": wall, "run_s": wall, "theta_arm_end": float(r["theta_arm"][-1])}
 
 
 def once_cosim(system: System, h: float, ordering: str, start: dict) -> dict:
@@ -180,7 +212,8 @@ def plant_accuracy(fmus: Path, values: dict) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=5, help="runs per case (median), default 5")
-    ap.add_argument("--fmus", help="folder with ArmPlant.fmu, ArmPlantC.fmu, TSPDCController.fmu (default: build)")
+    ap.add_argument("--fmus", help="folder with ArmPlant.fmu, ArmPlantC.fmu, TSPDCController.fmu, "
+                    "TSPDCControllerC.fmu, ArmLoop.fmu (default: build)")
     ap.add_argument("--quick", action="store_true", help="h = 1e-3 s cases only, no libcosim, no accuracy")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench_fmus_") as tmp:
@@ -190,6 +223,7 @@ def main(argv=None) -> int:
 
 def _run(fmus: Path, args) -> int:
     python, c_plant = _system(fmus, "ArmPlant.fmu"), _system(fmus, "ArmPlantC.fmu")
+    native = _system(fmus, "ArmPlantC.fmu", "TSPDCControllerC.fmu")
     steps = (1e-3,) if args.quick else (1e-3, 1e-4)
     # tighter velocity tolerances: 3e-10 rad/s, and as tight as the angles' (before atol_omega existed)
     variants = ({"atol_omega": 3e-10}, {"atol_omega": 1e-11})
@@ -198,7 +232,11 @@ def _run(fmus: Path, args) -> int:
         gs = "gauss-seidel"
         specs += [("(a) cosim, Python FMUs, Gauss-Seidel", "a", h, partial(once_cosim, python, h, gs, X0_PAPER)),
                   ("(b) cosim, C plant FMU, Gauss-Seidel", "b", h, partial(once_cosim, c_plant, h, gs, X0_PAPER)),
-                  ("(d) in-process, no FMI, Gauss-Seidel", "d", h, partial(once_in_process, fmus, h))]
+                  ("(d) in-process, no FMI, Gauss-Seidel", "d", h, partial(once_in_process, fmus, h)),
+                  ("(e) cosim, native pair (C plant + C controller), Gauss-Seidel", "e", h,
+                   partial(once_cosim, native, h, gs, X0_PAPER))]
+    specs += [("(f) ArmLoop.fmu (all C), our master as one component", "f", 1e-3, partial(once_loop_fmu, fmus, 1e-3)),
+              ("(f') ArmLoop.fmu under fmpy.simulate_fmu", "f'", 1e-3, partial(once_loop_fmpy, fmus, 1e-3))]
     for variant in variants:
         specs.append((f"(a') as (a), plant atol_omega={variant['atol_omega']:g} rad/s", "a'", 1e-3,
                       partial(once_cosim, python, 1e-3, "gauss-seidel", {"plant": {**X0_PAPER["plant"], **variant}})))
@@ -262,14 +300,19 @@ def _run(fmus: Path, args) -> int:
     ratios = []
     for h in steps:
         ratios.append({"h": h, "a_over_d": us("a", h) / us("d", h), "b_over_a": us("b", h) / us("a", h),
-                       "throughput_b_over_a": us("a", h) / us("b", h)})
+                       "throughput_b_over_a": us("a", h) / us("b", h),
+                       "throughput_e_over_a": us("a", h) / us("e", h)})
     print()
-    print(table([[f"{r['h']:g}", f"{r['a_over_d']:.2f}", f"{r['b_over_a']:.2f}", f"{r['throughput_b_over_a']:.2f}"]
-                 for r in ratios],
-                ["h s", "time (a)/(d): FMI layer", "time (b)/(a): C plant", "throughput (b)/(a)"]))
+    print(table([[f"{r['h']:g}", f"{r['a_over_d']:.2f}", f"{r['b_over_a']:.2f}", f"{r['throughput_b_over_a']:.2f}",
+                  f"{r['throughput_e_over_a']:.1f}"] for r in ratios],
+                ["h s", "time (a)/(d): FMI layer", "time (b)/(a): C plant", "throughput (b)/(a)",
+                 "(e)/(a) throughput"]))
     same = all(f["theta_arm_end"] == next(g["theta_arm_end"] for g in figures if g["key"] == "d" and g["h"] == f["h"])
                for f in figures if f["key"] == "a")
     print(f"\n(a) and (d) end at the same theta_arm bit for bit: {'yes' if same else 'NO'}")
+    same_e = all(f["theta_arm_end"] == next(g["theta_arm_end"] for g in figures if g["key"] == "a" and g["h"] == f["h"])
+                 for f in figures if f["key"] in ("e", "f", "f'"))
+    print(f"(e), (f) and (f') end at the theta_arm of (a) bit for bit: {'yes' if same_e else 'NO'}")
     accuracy = None
     if not args.quick:
         accuracy = {"default": plant_accuracy(fmus, {})}
@@ -278,13 +321,18 @@ def _run(fmus: Path, args) -> int:
         print("ArmPlant.fmu max angle error over 1 s of the paper torque vs solve_ivp (rtol 1e-10): "
               + ", ".join(f"{k}: {v:.3g} rad" for k, v in accuracy.items()) + " (bound 1e-8 rad)")
     rtf_a = T_END / (us("a", 1e-3) * 1e-6 * round(T_END / 1e-3))
+    rtf_e = T_END / (us("e", 1e-3) * 1e-6 * round(T_END / 1e-3))
     target = {"python_pair_rtf_h1e-3": rtf_a, "target_rtf": TARGET_RTF, "met": rtf_a >= TARGET_RTF,
               "c_plant_throughput_ratio": ratios[0]["throughput_b_over_a"], "target_c_ratio": 2.0,
-              "c_met": ratios[0]["throughput_b_over_a"] >= 2.0}
+              "c_met": ratios[0]["throughput_b_over_a"] >= 2.0,
+              "native_pair_rtf_h1e-3": rtf_e, "target_native_rtf": TARGET_NATIVE_RTF,
+              "native_met": rtf_e >= TARGET_NATIVE_RTF}
     print(f"target (a) at h = 1e-3 s >= {TARGET_RTF:g}x real time: {rtf_a:.1f}x "
           f"({'met' if target['met'] else f'missed by {100 * (1 - rtf_a / TARGET_RTF):.0f} %'}); "
           f"(b) >= 2x the throughput of (a): {ratios[0]['throughput_b_over_a']:.2f}x "
-          f"({'met' if target['c_met'] else 'missed'})")
+          f"({'met' if target['c_met'] else 'missed'}); "
+          f"(e) at h = 1e-3 s >= {TARGET_NATIVE_RTF:g}x real time: {rtf_e:.1f}x "
+          f"({'met' if target['native_met'] else f'missed by {100 * (1 - rtf_e / TARGET_NATIVE_RTF):.0f} %'})")
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     path = write("cosim_throughput", {"t_end_s": T_END, "repeat": args.repeat, "load_average": load,
                                       "cases": figures, "ratios": ratios, "plant_accuracy_rad": accuracy,
