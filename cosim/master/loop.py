@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cosim.master import ORDERINGS
+from cosim.master import ORDERINGS, fastloop
 from cosim.master.fmu import Component, FMUError
 from cosim.master.system import System, SystemError_, check_system
 
@@ -116,7 +116,8 @@ class _Unit:
 
 def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel", t0: float = 0.0,
         start_values: dict[str, dict] | None = None, schedule: Schedule | None = None,
-        progress=None, sink=None, workdir: str | None = None, keep_rows: bool = True) -> Result:
+        progress=None, sink=None, workdir: str | None = None, keep_rows: bool = True,
+        native: bool = True) -> Result:
     """Co-simulate ``system`` from t0 to t_end with communication step ``step`` (s).
 
     ``start_values`` (component → {variable: value}) are set in initialization mode after
@@ -128,6 +129,9 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     the rows go to ``sink`` only); ``Result.n_rows`` and ``Result.last_row`` still tell how far it got.
     A non-OK status stops the run: ``Result.error`` holds the FMU's message and the rows
     computed so far are kept. Problems found before any step raise SystemError_.
+    When every component is a native FMU and there is no schedule, the macro steps run in a
+    compiled routine (:mod:`cosim.master.fastloop`: the same calls, rows and errors, in
+    blocks of steps); ``native=False`` keeps them in Python.
     """
     if ordering not in ORDERINGS:
         raise SystemError_(f"unknown ordering {ordering!r}; use one of {', '.join(ORDERINGS)}")
@@ -171,8 +175,34 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
         # made meanwhile is collected once it is enabled again.
         gc_was_enabled = gc.isenabled()
         gc.disable()
+        fast = None
+        if native and schedule is None and fastloop.eligible(units):
+            lib = fastloop.library()
+            if lib is None:
+                result.warnings.append(f"macro steps run in Python: {fastloop.why_not()}")
+            else:
+                fast = fastloop.Stepper(lib, units, ordering, t0, step, FMUError)
         try:
-            for k in range(n_steps):
+            # the native loop's rows, handled as the Python loop below handles its own (a block at
+            # once when nothing is to be done per row)
+            for rows in fast.blocks(n_steps) if fast is not None else ():
+                if sink_row is None and not progress:
+                    if rows:
+                        last, done = rows[-1], done + len(rows)
+                        if append is not None:
+                            result.rows += rows
+                    continue
+                for row in rows:
+                    last = row
+                    done += 1
+                    if append is not None:
+                        append(row)
+                    if sink_row is not None:
+                        sink_row(row)
+                    if progress and time.perf_counter() - last_report > 0.5:
+                        progress(done / n_steps)
+                        last_report = time.perf_counter()
+            for k in range(n_steps if fast is None else 0):
                 t = t0 + k * step
                 row = [t]
                 for u in units:
