@@ -1,6 +1,10 @@
-"""Shared fixtures: the default design and the two FMUs built from it (once per run)."""
+"""Shared fixtures: the default design and the two FMUs built from it (once per run), and a PATH
+holding only chosen tools (for the build errors of a missing compiler or cmake)."""
 
 from __future__ import annotations
+
+import itertools
+import shutil
 
 import pytest
 
@@ -51,3 +55,18 @@ def component():
     yield make
     for c in made:
         c.free()
+
+
+@pytest.fixture
+def path_with(tmp_path):
+    """``path_with(*tools)``: a PATH (str) holding only links to the given tools, e.g. ``"cmake"``."""
+    counter = itertools.count()
+
+    def make(*tools: str) -> str:
+        bin_dir = tmp_path / f"only_bin{next(counter)}"
+        bin_dir.mkdir()
+        for tool in tools:
+            (bin_dir / tool).symlink_to(shutil.which(tool))
+        return str(bin_dir)
+
+    return make

@@ -479,17 +479,10 @@ def test_a_python_fmu_of_another_design_is_refused(designs, python_controllers, 
         build_c_controller(designs["paper16"], tmp_path, python_fmu=python_controllers["reduced4"])
 
 
-def _path_with(tmp_path: Path, *tools: str) -> str:
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    for tool in tools:
-        (bin_dir / tool).symlink_to(shutil.which(tool))
-    return str(bin_dir)
 
-
-def test_missing_compiler_or_cmake_says_how_to_install_it(designs, tmp_path, monkeypatch):
+def test_missing_compiler_or_cmake_says_how_to_install_it(designs, tmp_path, monkeypatch, path_with):
     monkeypatch.delenv("CC", raising=False)
-    monkeypatch.setenv("PATH", _path_with(tmp_path, "cmake"))
+    monkeypatch.setenv("PATH", path_with("cmake"))
     with pytest.raises(BuildError, match=r"no C compiler found .*install gcc \(Debian: apt-get install gcc\) "
                                          r"or set CC") as err:
         build_c_controller(designs["reduced4"], tmp_path / "out")
@@ -500,7 +493,7 @@ def test_missing_compiler_or_cmake_says_how_to_install_it(designs, tmp_path, mon
     assert "\n" not in str(err.value)
 
 
-def test_cosim_build_c_controller(default_design, tmp_path, monkeypatch, capsys):
+def test_cosim_build_c_controller(default_design, tmp_path, monkeypatch, capsys, path_with):
     from cosim.cli.main import main
 
     design = tmp_path / "design.json"
@@ -511,7 +504,7 @@ def test_cosim_build_c_controller(default_design, tmp_path, monkeypatch, capsys)
     assert f"wrote {fmu} (native C controller" in capsys.readouterr().out
     assert _variable_table(fmu) == _variable_table(tmp_path / "fmus" / "TSPDCController.fmu")
     monkeypatch.delenv("CC", raising=False)
-    monkeypatch.setenv("PATH", _path_with(tmp_path, "cmake"))
+    monkeypatch.setenv("PATH", path_with("cmake"))
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: no C compiler found") and err.count("\n") == 1

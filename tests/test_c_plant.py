@@ -432,24 +432,16 @@ def test_instantiate_checks_guid_and_type_and_unsupported_functions_fail(c_plant
 # --------------------------------------------------------------------------- build errors
 
 
-def _path_with(tmp_path: Path, *tools: str) -> str:
-    """A PATH holding only links to the given tools."""
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    for tool in tools:
-        (bin_dir / tool).symlink_to(shutil.which(tool))
-    return str(bin_dir)
 
-
-def test_missing_cmake_is_a_one_line_build_error(tmp_path, monkeypatch, plant_path):
-    monkeypatch.setenv("PATH", _path_with(tmp_path))
+def test_missing_cmake_is_a_one_line_build_error(tmp_path, monkeypatch, plant_path, path_with):
+    monkeypatch.setenv("PATH", path_with())
     with pytest.raises(BuildError, match="cmake not found") as err:
         build_c_plant(tmp_path / "out", python_fmu=plant_path)
     assert "\n" not in str(err.value)
 
 
-def test_missing_compiler_is_a_one_line_build_error(tmp_path, monkeypatch, plant_path):
-    monkeypatch.setenv("PATH", _path_with(tmp_path, "cmake"))
+def test_missing_compiler_is_a_one_line_build_error(tmp_path, monkeypatch, plant_path, path_with):
+    monkeypatch.setenv("PATH", path_with("cmake"))
     monkeypatch.delenv("CC", raising=False)
     with pytest.raises(BuildError, match="no C compiler") as err:
         build_c_plant(tmp_path / "out", python_fmu=plant_path)

@@ -166,26 +166,13 @@ def extract_fmu(path: str | Path, dest: str | Path,
     result.archive = _file_problems(path)
     if result.archive:
         raise ArchiveError(result.messages())
-    written: list[Path] = []
-    try:
-        with zipfile.ZipFile(path) as zf:
-            _inspect_open(zf, result)
-            if result.problems:
-                raise ArchiveError(result.messages())
-            if not dest.exists():
-                dest.mkdir(parents=True)
-                written.append(dest)
-            root = os.path.realpath(dest)
-            for info in result.infos:
-                if include(info.filename):
-                    _extract_member(zf, info, dest, root, written)
-    except ArchiveError:
-        _remove(written)
-        raise
-    except (*_CORRUPT, OSError) as e:
-        _remove(written)
-        raise ArchiveError([f"{path}: cannot extract into {dest}: {e}"]) from None
-    return dest
+    def members(zf: zipfile.ZipFile) -> list[zipfile.ZipInfo]:
+        _inspect_open(zf, result)
+        if result.problems:
+            raise ArchiveError(result.messages())
+        return [info for info in result.infos if include(info.filename)]
+
+    return _extract_checked(path, dest, members)
 
 
 def extract_zip(path: str | Path, dest: str | Path) -> Path:
@@ -203,13 +190,23 @@ def extract_zip(path: str | Path, dest: str | Path) -> Path:
         problems = [Problem("zip", "not a zip archive")]
     if problems:
         raise ArchiveError([f"{path}: {p.text}" for p in problems])
+    def members(zf: zipfile.ZipFile) -> list[zipfile.ZipInfo]:
+        infos = zf.infolist()
+        problems = _directory_problems(infos) or _data_problems(zf, infos)
+        if problems:
+            raise ArchiveError([f"{path}: {p.text}" for p in problems])
+        return infos
+
+    return _extract_checked(path, dest, members)
+
+
+def _extract_checked(path: Path, dest: Path, members: Callable[[zipfile.ZipFile], list[zipfile.ZipInfo]]) -> Path:
+    """Open ``path``, let ``members`` check it (raising ArchiveError) and name what to write, then
+    write those members into ``dest``; any failure removes what was written."""
     written: list[Path] = []
     try:
         with zipfile.ZipFile(path) as zf:
-            infos = zf.infolist()
-            problems = _directory_problems(infos) or _data_problems(zf, infos)
-            if problems:
-                raise ArchiveError([f"{path}: {p.text}" for p in problems])
+            infos = members(zf)
             if not dest.exists():
                 dest.mkdir(parents=True)
                 written.append(dest)

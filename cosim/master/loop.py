@@ -182,11 +182,26 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
                 result.warnings.append(f"macro steps run in Python: {fastloop.why_not()}")
             else:
                 fast = fastloop.Stepper(lib, units, ordering, t0, step, FMUError)
+
+        def python_blocks():
+            """The macro steps in Python, one row a block (the native loop's blocks hold up to 200)."""
+            for k in range(n_steps):
+                t = t0 + k * step
+                row = [t]
+                for u in units:
+                    row += u.values
+                if schedule is not None:
+                    held = schedule.at(t) or ()
+                    _apply_schedule(sched_targets, held or None)
+                    row += step_all(units, t, step)
+                    row += held
+                else:
+                    row += step_all(units, t, step)
+                yield (row,)
+
         try:
-            # the native loop's rows, handled as the Python loop below handles its own (a block at
-            # once when nothing is to be done per row)
-            for rows in fast.blocks(n_steps) if fast is not None else ():
-                if sink_row is None and not progress:
+            for rows in fast.blocks(n_steps) if fast is not None else python_blocks():
+                if sink_row is None and not progress:  # nothing to do per row: the block at once
                     if rows:
                         last, done = rows[-1], done + len(rows)
                         if append is not None:
@@ -202,27 +217,6 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
                     if progress and time.perf_counter() - last_report > 0.5:
                         progress(done / n_steps)
                         last_report = time.perf_counter()
-            for k in range(n_steps if fast is None else 0):
-                t = t0 + k * step
-                row = [t]
-                for u in units:
-                    row += u.values
-                if schedule is not None:
-                    held = schedule.at(t) or ()
-                    _apply_schedule(sched_targets, held or None)
-                    row += step_all(units, t, step)
-                    row += held
-                else:
-                    row += step_all(units, t, step)
-                last = row
-                done += 1
-                if append is not None:
-                    append(row)
-                if sink_row is not None:
-                    sink_row(row)
-                if progress and time.perf_counter() - last_report > 0.5:
-                    progress((k + 1) / n_steps)
-                    last_report = time.perf_counter()
         finally:
             if gc_was_enabled:
                 gc.enable()
