@@ -3,6 +3,8 @@
  * co-simulation slave. A second, independent implementation of plant_fmu (model.py,
  * integrator.py, slave.py), held to it by tests/test_c_plant.py: same variables, same physics,
  * same integrators with the same floating-point operations in the same order, same validation.
+ * The laws (gearbox and friction torques) and the parameter set and its check are the arm's
+ * physics shared with TSPDCControllerC, arm/arm_physics.h; the equations of motion are here.
  *
  * This file is the model only: the hooks of ../fmi2/fmi2_model.h. Everything FMI (instances,
  * modes, checks of value references and causalities, FMU states, logging) is the shared layer
@@ -23,25 +25,19 @@
 #include <string.h>
 
 #include "fmi2/fmi2_model.h"
+#include "arm/arm_physics.h"
 
 #define N_STATES 6
 
-/* ------------------------------------------------------------------ physics */
-
-typedef struct {
-    double J_motor, J_gear, J_arm, K_arm, d_gb, d_arm, k_gb1, k_gb3, F_c, F_s, v_s, F_v, v_eps;
-} Params;
+/* ------------------------------------------------------------------ physics (the laws: arm/arm_physics.h) */
 
 /* Vector field f(x, tau_in) of plant_fmu/model.py::derivatives (its accelerations), operation for operation. */
-static void derivatives(const Params *p, const double x[N_STATES], double tau_in, double dx[N_STATES])
+static void derivatives(const ArmParams *p, const double x[N_STATES], double tau_in, double dx[N_STATES])
 {
     const double th_m = x[0], th_g = x[1], th_a = x[2], w_m = x[3], w_g = x[4], w_a = x[5];
-    const double delta = th_m - th_g;
-    const double t_gb = (p->k_gb1 + p->k_gb3 * delta * delta) * delta + p->d_gb * (w_m - w_g);
+    const double t_gb = arm_gearbox_torque(p, th_m - th_g) + p->d_gb * (w_m - w_g);
     const double t_arm = p->K_arm * (th_g - th_a) + p->d_arm * (w_g - w_a);
-    const double r = w_m / p->v_s;
-    const double level = p->F_c + (p->F_s - p->F_c) * exp(-r * r);
-    const double t_f = level * tanh(w_m / p->v_eps) + p->F_v * w_m;
+    const double t_f = arm_friction_torque(p, w_m);
     dx[0] = w_m;
     dx[1] = w_g;
     dx[2] = w_a;
@@ -51,7 +47,7 @@ static void derivatives(const Params *p, const double x[N_STATES], double tau_in
 }
 
 /* One classical RK4 step (model.py::rk4_step). */
-static void rk4_step(const Params *p, double x[N_STATES], double u, double h)
+static void rk4_step(const ArmParams *p, double x[N_STATES], double u, double h)
 {
     double k1[N_STATES], k2[N_STATES], k3[N_STATES], k4[N_STATES], y[N_STATES];
     int i;
@@ -67,7 +63,7 @@ static void rk4_step(const Params *p, double x[N_STATES], double u, double h)
 }
 
 /* integrator.py::rk4_advance */
-static void rk4_advance(const Params *p, double x[N_STATES], double u, double h, int n_substeps)
+static void rk4_advance(const ArmParams *p, double x[N_STATES], double u, double h, int n_substeps)
 {
     const double hs = h / (double)n_substeps;
     int k;
@@ -94,7 +90,7 @@ static double (*const volatile ipow)(double, double) = pow;
 
 /* The six further stages of one step (the unrolled stages of integrator.py::dopri_advance: the same
  * sums per state entry, in the same order). */
-static void dopri_stages(const Params *p, const double x[N_STATES], double u, double h, const double k1[N_STATES],
+static void dopri_stages(const ArmParams *p, const double x[N_STATES], double u, double h, const double k1[N_STATES],
                          double k7[N_STATES], double x7[N_STATES], double err[N_STATES])
 {
     double k2[N_STATES], k3[N_STATES], k4[N_STATES], k5[N_STATES], k6[N_STATES], y[N_STATES];
@@ -125,7 +121,7 @@ static void dopri_stages(const Params *p, const double x[N_STATES], double u, do
  * MAX_ATTEMPTS steps (x is then partly advanced: the layer restores the instance). Python's
  * min/max keep their first argument on ties and NaN; the comparisons below are written to do the
  * same. */
-static int dopri_advance(const Params *p, double x[N_STATES], double u, double h, double h_try, double rtol,
+static int dopri_advance(const ArmParams *p, double x[N_STATES], double u, double h, double h_try, double rtol,
                          double atol, double atol_omega, double max_substep, double *h_next)
 {
     double k1[N_STATES], k7[N_STATES], x_new[N_STATES], e[N_STATES];
@@ -177,7 +173,7 @@ static int dopri_advance(const Params *p, double x[N_STATES], double u, double h
 
 /* Everything the next doStep depends on: the FMU state payload. */
 struct ModelData {
-    Params par;
+    ArmParams par;
     double x0[N_STATES];
     double x[N_STATES];
     double rtol, atol, atol_omega, max_substep;
@@ -192,19 +188,7 @@ const size_t model_data_size = sizeof(struct ModelData);
 void model_set_start_values(ModelData *m)
 {
     m->initialized = 0;
-    m->par.J_motor = START_J_motor;
-    m->par.J_gear = START_J_gear;
-    m->par.J_arm = START_J_arm;
-    m->par.K_arm = START_K_arm;
-    m->par.d_gb = START_d_gb;
-    m->par.d_arm = START_d_arm;
-    m->par.k_gb1 = START_k_gb1;
-    m->par.k_gb3 = START_k_gb3;
-    m->par.F_c = START_F_c;
-    m->par.F_s = START_F_s;
-    m->par.v_s = START_v_s;
-    m->par.F_v = START_F_v;
-    m->par.v_eps = START_v_eps;
+    arm_params_start(&m->par);
     m->x0[0] = START_theta_motor_0;
     m->x0[1] = START_theta_gear_0;
     m->x0[2] = START_theta_arm_0;
@@ -222,22 +206,6 @@ void model_set_start_values(ModelData *m)
 
 /* ------------------------------------------------------------------ validation */
 
-typedef struct {
-    const char *name;
-    const char *unit;
-    size_t offset;
-    int positive;
-} ParamInfo;
-
-#define PARAM(n, pos) {#n, UNIT_##n, offsetof(Params, n), pos}
-/* The order and the strictly positive ones are those of plant_fmu/model.py (PARAMETER_INFO, _POSITIVE). */
-static const ParamInfo PARAMS[] = {
-    PARAM(J_motor, 1), PARAM(J_gear, 1), PARAM(J_arm, 1), PARAM(K_arm, 0), PARAM(d_gb, 0),
-    PARAM(d_arm, 0),   PARAM(k_gb1, 0),  PARAM(k_gb3, 0), PARAM(F_c, 0),   PARAM(F_s, 0),
-    PARAM(v_s, 1),     PARAM(F_v, 0),    PARAM(v_eps, 1),
-};
-#define N_PARAMS (sizeof PARAMS / sizeof PARAMS[0])
-
 static const char *const STATE_NAMES[N_STATES] = {"theta_motor", "theta_gear", "theta_arm",
                                                   "omega_motor", "omega_gear", "omega_arm"};
 
@@ -248,22 +216,7 @@ static int check_parameters(const ModelData *s, char *msg, size_t n)
     size_t i;
     const double opts[4] = {s->rtol, s->atol, s->atol_omega, s->max_substep};
     const char *const opt_names[4] = {"rtol", "atol", "atol_omega", "max_substep"};
-    for (i = 0; i < N_PARAMS; ++i) {
-        const double v = *(const double *)((const char *)&s->par + PARAMS[i].offset);
-        fmi2_py_repr(v, r, sizeof r);
-        if (!isfinite(v)) {
-            snprintf(msg, n, "parameter %s must be finite, got %s", PARAMS[i].name, r);
-            return 1;
-        }
-        if (PARAMS[i].positive && v <= 0.0) {
-            snprintf(msg, n, "parameter %s must be > 0 %s, got %s", PARAMS[i].name, PARAMS[i].unit, r);
-            return 1;
-        }
-        if (!PARAMS[i].positive && v < 0.0) {
-            snprintf(msg, n, "parameter %s must be >= 0 %s, got %s", PARAMS[i].name, PARAMS[i].unit, r);
-            return 1;
-        }
-    }
+    if (arm_check_parameters(&s->par, msg, n)) return 1; /* model.check_parameters */
     for (i = 0; i < N_STATES; ++i) {
         if (!isfinite(s->x0[i])) {
             fmi2_py_repr(s->x0[i], r, sizeof r);
@@ -303,19 +256,6 @@ static double *real_slot(ModelData *m, fmi2ValueReference vr)
 {
     switch (vr) {
     case VR_tau_in: return &m->tau_in;
-    case VR_J_motor: return &m->par.J_motor;
-    case VR_J_gear: return &m->par.J_gear;
-    case VR_J_arm: return &m->par.J_arm;
-    case VR_K_arm: return &m->par.K_arm;
-    case VR_d_gb: return &m->par.d_gb;
-    case VR_d_arm: return &m->par.d_arm;
-    case VR_k_gb1: return &m->par.k_gb1;
-    case VR_k_gb3: return &m->par.k_gb3;
-    case VR_F_c: return &m->par.F_c;
-    case VR_F_s: return &m->par.F_s;
-    case VR_v_s: return &m->par.v_s;
-    case VR_F_v: return &m->par.F_v;
-    case VR_v_eps: return &m->par.v_eps;
     case VR_theta_motor_0: return &m->x0[0];
     case VR_theta_gear_0: return &m->x0[1];
     case VR_theta_arm_0: return &m->x0[2];
@@ -326,7 +266,7 @@ static double *real_slot(ModelData *m, fmi2ValueReference vr)
     case VR_atol: return &m->atol;
     case VR_atol_omega: return &m->atol_omega;
     case VR_max_substep: return &m->max_substep;
-    default: return NULL;
+    default: return arm_param_slot(&m->par, vr);
     }
 }
 

@@ -1,10 +1,10 @@
 /*
  * TSPDCControllerC: the Takagi-Sugeno PDC controller of docs/model.md section 4 as a native FMI 2.0
  * co-simulation slave. A second, independent implementation of controller_fmu (pdc.py,
- * saturation.py, slave.py) and of the two laws of plant_fmu/model.py its premises use
- * (gearbox_stiffness, friction_secant), held to them by tests/test_c_controller.py: same
- * variables, same timing, same floating-point operations in the same order, same validation and
- * messages.
+ * saturation.py, slave.py), held to it by tests/test_c_controller.py: same variables, same
+ * timing, same floating-point operations in the same order, same validation and messages. The two
+ * laws of plant_fmu/model.py its premises use (gearbox_stiffness, friction_secant) and the check
+ * of the plant parameters are the arm's physics shared with ArmPlantC, arm/arm_physics.h.
  *
  * This file is the model only: the hooks of ../fmi2/fmi2_model.h. Everything FMI (instances,
  * modes, checks of value references and causalities, FMU states, logging) is the shared layer
@@ -32,6 +32,7 @@
 #include <string.h>
 
 #include "fmi2/fmi2_model.h"
+#include "arm/arm_physics.h"
 
 #if defined(TSPDC_STRUCTURE_PAPER16)
 #if TSPDC_N_PREMISES != 4 || TSPDC_N_RULES != 16
@@ -80,31 +81,13 @@ static const double START_GAIN[N_RULES][N_STATES] = {FOR_RULES(K_STARTS)};
 static const double START_ZMIN[N_PREMISES] = {FOR_PREMISES(Z_MIN_START)};
 static const double START_ZMAX[N_PREMISES] = {FOR_PREMISES(Z_MAX_START)};
 
-/* ------------------------------------------------------------------ physics of the premises */
-
-typedef struct {
-    double J_motor, J_gear, J_arm, K_arm, d_gb, d_arm, k_gb1, k_gb3, F_c, F_s, v_s, F_v, v_eps;
-} Params;
-
-/* plant_fmu/model.py: gearbox_stiffness, K_gb(delta) = k_gb1 + k_gb3 delta^2 (N.m/rad). */
-static double gearbox_stiffness(const Params *p, double delta) { return p->k_gb1 + p->k_gb3 * delta * delta; }
-
-/* plant_fmu/model.py: friction_secant, K_f(omega) = tau_f(omega)/omega (N.m.s/rad), the same
- * series near omega = 0. */
-static double friction_secant(const Params *p, double omega)
-{
-    const double s = omega / p->v_eps;
-    const double tanh_over_s = fabs(s) > 1e-4 ? tanh(s) / s : 1.0 - s * s / 3.0;
-    const double r = omega / p->v_s;
-    const double level = p->F_c + (p->F_s - p->F_c) * exp(-r * r);
-    return level * tanh_over_s / p->v_eps + p->F_v;
-}
+/* ------------------------------------------------------------------ the premises (laws: arm/arm_physics.h) */
 
 /* controller_fmu/pdc.py: premise_values, in rule-bit order. */
-static void premise_values(const Params *p, const double x[N_STATES], double z[N_PREMISES])
+static void premise_values(const ArmParams *p, const double x[N_STATES], double z[N_PREMISES])
 {
-    const double K_gb = gearbox_stiffness(p, x[0] - x[1]);
-    const double K_f = friction_secant(p, x[3]);
+    const double K_gb = arm_gearbox_stiffness(p, x[0] - x[1]);
+    const double K_f = arm_friction_secant(p, x[3]);
 #if defined(TSPDC_STRUCTURE_PAPER16)
     z[0] = -K_gb / p->J_motor;
     z[1] = K_gb / p->J_motor;
@@ -183,7 +166,7 @@ static double saturate(double tau, double tau_max)
 
 /* Everything the next doStep depends on: the FMU state payload. */
 struct ModelData {
-    Params par;
+    ArmParams par;
     double x[N_STATES]; /* the measured-state inputs */
     double theta_ref;
     double K[N_RULES][N_STATES];
@@ -199,19 +182,7 @@ const size_t model_data_size = sizeof(struct ModelData);
 void model_set_start_values(ModelData *m)
 {
     int j;
-    m->par.J_motor = START_J_motor;
-    m->par.J_gear = START_J_gear;
-    m->par.J_arm = START_J_arm;
-    m->par.K_arm = START_K_arm;
-    m->par.d_gb = START_d_gb;
-    m->par.d_arm = START_d_arm;
-    m->par.k_gb1 = START_k_gb1;
-    m->par.k_gb3 = START_k_gb3;
-    m->par.F_c = START_F_c;
-    m->par.F_s = START_F_s;
-    m->par.v_s = START_v_s;
-    m->par.F_v = START_F_v;
-    m->par.v_eps = START_v_eps;
+    arm_params_start(&m->par);
     m->x[0] = START_theta_motor;
     m->x[1] = START_theta_gear;
     m->x[2] = START_theta_arm;
@@ -231,44 +202,12 @@ void model_set_start_values(ModelData *m)
 
 /* ------------------------------------------------------------------ validation */
 
-typedef struct {
-    const char *name;
-    const char *unit;
-    size_t offset;
-    int positive;
-} ParamInfo;
-
-#define PARAM(n, pos) {#n, UNIT_##n, offsetof(Params, n), pos}
-/* The order and the strictly positive ones are those of plant_fmu/model.py (PARAMETER_INFO, _POSITIVE). */
-static const ParamInfo PARAMS[] = {
-    PARAM(J_motor, 1), PARAM(J_gear, 1), PARAM(J_arm, 1), PARAM(K_arm, 0), PARAM(d_gb, 0),
-    PARAM(d_arm, 0),   PARAM(k_gb1, 0),  PARAM(k_gb3, 0), PARAM(F_c, 0),   PARAM(F_s, 0),
-    PARAM(v_s, 1),     PARAM(F_v, 0),    PARAM(v_eps, 1),
-};
-#define N_PARAMS (sizeof PARAMS / sizeof PARAMS[0])
-
 /* TSPDCController.check: the first problem in its words, 0 if none. */
 static int check_parameters(const ModelData *m, char *msg, size_t n)
 {
     char r[40], r2[40];
-    size_t i;
     int j, k;
-    for (i = 0; i < N_PARAMS; ++i) { /* model.check_parameters */
-        const double v = *(const double *)((const char *)&m->par + PARAMS[i].offset);
-        fmi2_py_repr(v, r, sizeof r);
-        if (!isfinite(v)) {
-            snprintf(msg, n, "parameter %s must be finite, got %s", PARAMS[i].name, r);
-            return 1;
-        }
-        if (PARAMS[i].positive && v <= 0.0) {
-            snprintf(msg, n, "parameter %s must be > 0 %s, got %s", PARAMS[i].name, PARAMS[i].unit, r);
-            return 1;
-        }
-        if (!PARAMS[i].positive && v < 0.0) {
-            snprintf(msg, n, "parameter %s must be >= 0 %s, got %s", PARAMS[i].name, PARAMS[i].unit, r);
-            return 1;
-        }
-    }
+    if (arm_check_parameters(&m->par, msg, n)) return 1; /* model.check_parameters */
     for (j = 0; j < N_RULES; ++j) {
         for (k = 0; k < N_STATES; ++k) {
             if (!isfinite(m->K[j][k])) {
@@ -349,6 +288,7 @@ int model_exit_initialization(ModelData *m, fmi2Real t, char *msg, size_t n)
 /* Storage of a settable Real (an input or a parameter), or NULL. */
 static double *real_slot(ModelData *m, fmi2ValueReference vr)
 {
+    double *slot;
     int j, k;
     switch (vr) {
     case VR_theta_motor: return &m->x[0];
@@ -359,21 +299,10 @@ static double *real_slot(ModelData *m, fmi2ValueReference vr)
     case VR_omega_arm: return &m->x[5];
     case VR_theta_ref: return &m->theta_ref;
     case VR_tau_max: return &m->tau_max;
-    case VR_J_motor: return &m->par.J_motor;
-    case VR_J_gear: return &m->par.J_gear;
-    case VR_J_arm: return &m->par.J_arm;
-    case VR_K_arm: return &m->par.K_arm;
-    case VR_d_gb: return &m->par.d_gb;
-    case VR_d_arm: return &m->par.d_arm;
-    case VR_k_gb1: return &m->par.k_gb1;
-    case VR_k_gb3: return &m->par.k_gb3;
-    case VR_F_c: return &m->par.F_c;
-    case VR_F_s: return &m->par.F_s;
-    case VR_v_s: return &m->par.v_s;
-    case VR_F_v: return &m->par.F_v;
-    case VR_v_eps: return &m->par.v_eps;
     default: break;
     }
+    slot = arm_param_slot(&m->par, vr);
+    if (slot != NULL) return slot;
     for (j = 0; j < N_RULES; ++j)
         for (k = 0; k < N_STATES; ++k)
             if (VR_GAIN[j][k] == vr) return &m->K[j][k];
