@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
 VERSION = PYPROJECT["version"]
 #: The C sources that `build --c-plant` and its kin compile (package data of ``native``).
-C_SOURCES = ("CMakeLists.txt", "fmi2/*.c", "fmi2/*.h", "*/model.c")
+C_SOURCES = ("CMakeLists.txt", "fmi2/*.c", "fmi2/*.h", "*/*.h", "*/model.c")
 #: Folders (relative to ROOT) that the sdist carries whole.
 SDIST_TREES = ("docs", "tests", "bench", "native", ".ci")
 #: What is never copied into the source tree that is packaged: at the top, VCS, venvs and build

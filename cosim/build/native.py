@@ -2,8 +2,10 @@
 
 All C code lives in ``native/``: the FMI 2.0 plumbing once, for every model, in
 ``native/fmi2/`` (``fmi2_model.h``: the hooks a model implements; ``fmi2_layer.c``: every
-``fmi2XXX`` function), and one folder per model holding only its model file ``model.c``
-(``native/armplant/model.c``: the arm plant). ``native/CMakeLists.txt`` builds any of them.
+``fmi2XXX`` function), the arm's physics once (``native/arm/arm_physics.h``: the laws of
+plant_fmu/model.py, included by the plant and the controller), and one folder per model holding
+only its model file ``model.c`` (``native/armplant/model.c``: the arm plant).
+``native/CMakeLists.txt`` builds any of them.
 
 A C model is described by a :class:`CModel`: its model identifier, its folder, and a twin FMU
 whose modelDescription.xml defines the variables. Its interface is not written twice: the
@@ -45,6 +47,9 @@ NATIVE_DIR = Path(native.__file__).resolve().parent  # package data: found in a 
 #: The shared FMI 2.0 layer, relative to NATIVE_DIR (and to an FMU's ``sources/``).
 LAYER_FILES = ("fmi2/fmi2_model.h", "fmi2/fmi2_layer.c")
 LAYER_SOURCE = "fmi2/fmi2_layer.c"
+#: The arm's physics written once in C (the laws of plant_fmu/model.py), relative to NATIVE_DIR
+#: and to ``sources/``: included by the arm plant's and the controller's model files.
+ARM_FILES = ("arm/arm_physics.h",)
 #: The one file of a model, in its folder.
 MODEL_FILE = "model.c"
 #: The generated variable table, included by fmi2_model.h.
@@ -95,6 +100,9 @@ class CModel:
     defines : tuple of (str, str)
         Extra ``#define NAME VALUE`` lines of ``model_vars.h``: what the model file needs to know
         of its structure at compile time (TSPDCControllerC: its numbers of premises and rules).
+    shared : tuple of str
+        Further files of the native folder the model file includes, relative to it and to
+        ``sources/`` (ArmPlantC, TSPDCControllerC: ``ARM_FILES``); carried in ``sources/``.
     """
 
     identifier: str
@@ -102,6 +110,7 @@ class CModel:
     twin: Path
     label: str = ""
     defines: tuple[tuple[str, str], ...] = ()
+    shared: tuple[str, ...] = ()
 
 
 def fmi_include_dir() -> Path:
@@ -418,10 +427,12 @@ def _read_model_description(path: Path) -> bytes:
 def _source_files(model: CModel, native_dir: Path) -> dict[str, bytes]:
     """What ``sources/`` holds besides the generated header: path there -> content."""
     folder = model.model_dir.name
-    if not _FOLDER_NAME.match(folder) or folder == "fmi2":
-        raise BuildError(f"model folder name {folder!r} cannot be a folder of sources/ (fmi2/ is the layer's)")
+    taken = {name.split("/")[0] for name in (*LAYER_FILES, *model.shared)}
+    if not _FOLDER_NAME.match(folder) or folder in taken:
+        raise BuildError(f"model folder name {folder!r} cannot be a folder of sources/ "
+                         f"(taken by shared files: {', '.join(sorted(f'{t}/' for t in taken))})")
     paths = {"CMakeLists.txt": native_dir / "CMakeLists.txt",
-             **{name: native_dir / name for name in LAYER_FILES},
+             **{name: native_dir / name for name in (*LAYER_FILES, *model.shared)},
              f"{folder}/{MODEL_FILE}": model.model_dir / MODEL_FILE}
     missing = [str(p) for p in paths.values() if not p.is_file()]
     if missing:
@@ -454,8 +465,9 @@ def build_c_fmu(model: CModel, out_dir: str | Path, *, native_dir: str | Path | 
     pathlib.Path
         ``out_dir/<identifier>.fmu`` holding modelDescription.xml,
         ``binaries/<platform>/<identifier><ext>`` and ``sources/``: CMakeLists.txt, the layer
-        ``fmi2/``, ``<model folder>/model.c`` and the generated ``model_vars.h``, everything the
-        binary is built from. The FMU is written beside its target and renamed over it when complete (atomicio).
+        ``fmi2/``, the ``shared`` files, ``<model folder>/model.c`` and the generated
+        ``model_vars.h``, everything the binary is built from. The FMU is written beside its
+        target and renamed over it when complete (atomicio).
 
     Raises
     ------
@@ -515,7 +527,7 @@ def build_c_plant(out_dir: str | Path, *, python_fmu: str | Path | None = None,
         An ArmPlant.fmu whose modelDescription.xml defines the interface. By default
         ArmPlant.fmu is built afresh (``cosim.build.pythonfmus.build_plant``) in a temporary folder.
     source_dir : str or pathlib.Path, optional
-        Folder laid out as ``native/`` (CMakeLists.txt, ``fmi2/``, ``armplant/model.c``);
+        Folder laid out as ``native/`` (CMakeLists.txt, ``fmi2/``, ``arm/``, ``armplant/model.c``);
         default the repository's ``native/``.
 
     Returns
@@ -532,7 +544,7 @@ def build_c_plant(out_dir: str | Path, *, python_fmu: str | Path | None = None,
     native = Path(source_dir) if source_dir is not None else NATIVE_DIR
 
     def plant(twin: Path) -> CModel:
-        return CModel(MODEL_IDENTIFIER, native / PLANT_FOLDER, twin, label="the C plant")
+        return CModel(MODEL_IDENTIFIER, native / PLANT_FOLDER, twin, label="the C plant", shared=ARM_FILES)
 
     if python_fmu is not None:
         return build_c_fmu(plant(Path(python_fmu)), out_dir, native_dir=native)
@@ -598,7 +610,7 @@ def build_c_controller(design: dict | str | Path, out_dir: str | Path, *, python
         interface. By default it is built afresh (``cosim.build.pythonfmus.build_controller``)
         in a temporary folder.
     source_dir : str or pathlib.Path, optional
-        Folder laid out as ``native/`` (CMakeLists.txt, ``fmi2/``, ``tspdc/model.c``);
+        Folder laid out as ``native/`` (CMakeLists.txt, ``fmi2/``, ``arm/``, ``tspdc/model.c``);
         default the repository's ``native/``.
 
     Returns
@@ -620,7 +632,7 @@ def build_c_controller(design: dict | str | Path, out_dir: str | Path, *, python
 
     def controller(twin: Path) -> CModel:
         return CModel(CONTROLLER_IDENTIFIER, native / CONTROLLER_FOLDER, twin, label="the C controller",
-                      defines=controller_defines(data["structure"]))
+                      defines=controller_defines(data["structure"]), shared=ARM_FILES)
 
     if python_fmu is not None:
         bundled = bundled_design(python_fmu) if Path(python_fmu).is_file() else None
