@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmi_calls import status_of
-from fmpy import extract, read_model_description
+from fmpy import extract
 from fmpy.validation import validate_fmu
+from twins import assert_same_interface, variable_table
 
 from control_design.conditions import DesignOptions
 from control_design.design import design_to_dict, save_design
@@ -194,23 +195,11 @@ def test_paper_scenario_closed_loop_equals_the_python_pair(controller_path, plan
 # --------------------------------------------------------------------------- interface
 
 
-def _variable_table(path: Path) -> list[tuple]:
-    md = read_model_description(str(path))
-    return [(v.name, v.valueReference, v.type, v.causality, v.variability, v.initial, v.unit, v.description,
-             v.start) for v in md.modelVariables]
-
 
 @pytest.mark.parametrize("structure", STRUCTURES)
 def test_model_description_has_the_variables_of_the_python_controller(python_controllers, c_controllers, structure):
     c_path, py_path = c_controllers[structure], python_controllers[structure]
-    assert _variable_table(c_path) == _variable_table(py_path)
-    c, py = read_model_description(str(c_path)), read_model_description(str(py_path))
-    assert [(u.name, str(u.baseUnit)) for u in c.unitDefinitions] == [(u.name, str(u.baseUnit))
-                                                                      for u in py.unitDefinitions]
-    assert [v.variable.name for v in c.outputs] == [v.variable.name for v in py.outputs]
-    assert [v.variable.name for v in c.initialUnknowns] == [v.variable.name for v in py.initialUnknowns]
-    assert (c.defaultExperiment.startTime, c.defaultExperiment.stopTime, c.defaultExperiment.stepSize) == \
-           (py.defaultExperiment.startTime, py.defaultExperiment.stopTime, py.defaultExperiment.stepSize)
+    c, py = assert_same_interface(c_path, py_path)
     assert c.modelName == c.coSimulation.modelIdentifier == CONTROLLER_IDENTIFIER
     assert not c.coSimulation.needsExecutionTool and py.coSimulation.needsExecutionTool
     assert c.coSimulation.canGetAndSetFMUstate and c.coSimulation.canSerializeFMUstate
@@ -502,7 +491,7 @@ def test_cosim_build_c_controller(default_design, tmp_path, monkeypatch, capsys,
     assert main(argv) == 0
     fmu = tmp_path / "fmus" / f"{CONTROLLER_IDENTIFIER}.fmu"
     assert f"wrote {fmu} (native C controller" in capsys.readouterr().out
-    assert _variable_table(fmu) == _variable_table(tmp_path / "fmus" / "TSPDCController.fmu")
+    assert variable_table(fmu) == variable_table(tmp_path / "fmus" / "TSPDCController.fmu")
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setenv("PATH", path_with("cmake"))
     assert main(argv) == 2

@@ -19,6 +19,7 @@ from fmi_calls import status_of
 from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
+from twins import assert_same_interface
 from zoh import fmu_zoh, rough_torque, scipy_zoh
 
 from control_design.scenario import PAPER_X0
@@ -189,21 +190,9 @@ def test_validates_and_runs_in_fmpy(c_plant_path, plant_path):
         assert np.abs(c[name] - py[name]).max() <= TOL_C_VS_PYTHON
 
 
-def _variable_table(path: Path) -> list[tuple]:
-    md = read_model_description(str(path))
-    return [(v.name, v.valueReference, v.type, v.causality, v.variability, v.initial, v.unit, v.description,
-             v.start) for v in md.modelVariables]
-
 
 def test_model_description_has_the_variables_of_arm_plant(c_plant_path, plant_path):
-    assert _variable_table(c_plant_path) == _variable_table(plant_path)
-    c, py = read_model_description(str(c_plant_path)), read_model_description(str(plant_path))
-    assert [(u.name, str(u.baseUnit)) for u in c.unitDefinitions] == [(u.name, str(u.baseUnit))
-                                                                      for u in py.unitDefinitions]
-    assert [v.variable.name for v in c.outputs] == [v.variable.name for v in py.outputs]
-    assert [v.variable.name for v in c.initialUnknowns] == [v.variable.name for v in py.initialUnknowns]
-    assert (c.defaultExperiment.stopTime, c.defaultExperiment.stepSize) == \
-           (py.defaultExperiment.stopTime, py.defaultExperiment.stepSize)
+    c, py = assert_same_interface(c_plant_path, plant_path)
     assert c.modelName == c.coSimulation.modelIdentifier == "ArmPlantC"
     assert c.guid != py.guid
     cs = c.coSimulation
