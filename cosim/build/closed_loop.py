@@ -235,6 +235,7 @@ def add_units(xml: bytes, mds: dict) -> bytes:
             continue
         if sv.get("causality") == "independent":
             unit = "s"
+            sv.set("description", sv.get("description") or "simulation time")  # the container gives none
         else:
             role, var = _source(sv.get("name"))
             unit = units[role].get(var)
