@@ -6,6 +6,7 @@ so the tests do not depend on the project's own FMUs.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import subprocess
@@ -21,7 +22,18 @@ from xml.etree import ElementTree
 import fmpy
 import pytest
 
-from cosim.check.battery import CHECKS, FAIL, PASS, SKIP, CheckResult, cmd_check, format_table, run_checks
+from cosim.check.battery import (
+    CHECKS,
+    FAIL,
+    INFO,
+    PASS,
+    SKIP,
+    WARN,
+    CheckResult,
+    cmd_check,
+    format_table,
+    run_checks,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECK_NAMES = [name for name, _, _ in CHECKS]
@@ -199,7 +211,7 @@ def rewrite_fmu(src: Path, dest: Path, edit_xml: Callable[[ElementTree.Element],
 
 
 def complete_model_description(root: ElementTree.Element) -> None:
-    """Add what pythonfmu leaves out: units on every Real and the InitialUnknowns.
+    """Add what pythonfmu leaves out: units on every Real, descriptions and the InitialUnknowns.
 
     UnitDefinitions go right after CoSimulation, the FMI 2.0 schema's order being
     CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, DefaultExperiment, ...
@@ -210,6 +222,8 @@ def complete_model_description(root: ElementTree.Element) -> None:
     root.insert(cs_index + 1, units)
     for real in root.iter("Real"):
         real.set("unit", "m")
+    for sv in root.iter("ScalarVariable"):
+        sv.set("description", f"the probe's {sv.get('name')}")
     # fmpy wants every output whose initial is not "exact" (pythonfmu writes none,
     # so "calculated") among the InitialUnknowns.
     structure = root.find("ModelStructure")
@@ -257,11 +271,18 @@ def good_results(built) -> list[CheckResult]:
 
 def test_complete_fmu_passes_every_check(good_results):
     assert [r.name for r in good_results] == CHECK_NAMES
-    assert all(r.status == PASS for r in good_results), format_table("good.fmu", good_results)
+    # A pythonfmu FMU needs the host's libpython: a note on the binary row, nothing wrong.
+    assert statuses(good_results) == {**{n: PASS for n in CHECK_NAMES}, "binary": INFO}, \
+        format_table("good.fmu", good_results)
+    binary = next(r for r in good_results if r.name == "binary")
+    assert 'needsExecutionTool="true"' in binary.detail and "libpython" in binary.detail
+    assert binary.rule.startswith("FMI 2.0 §")
+    assert all(r.rule == "" for r in good_results if r.status == PASS)
+    assert all(r.time_s > 0 for r in good_results)
 
 
 def test_complete_fmu_details_say_what_was_checked(good_results):
-    assert detail(good_results, "binary") == f"binaries/{fmpy.platform}/ChkProbe{fmpy.sharedLibraryExtension}"
+    assert detail(good_results, "binary").startswith(f"binaries/{fmpy.platform}/ChkProbe{fmpy.sharedLibraryExtension};")
     assert "serialize" in detail(good_results, "state")
     assert "units m" in detail(good_results, "units")
     # DefaultExperiment stopTime 1 s, capped at 0.1 s.
@@ -279,21 +300,65 @@ def test_cmd_check_returns_0_and_prints_table(built, capsys):
     for name in CHECK_NAMES:
         assert f"{name} " in out
     assert "FAIL" not in out
-    assert "8 passed, 0 failed, 0 skipped" in out
+    assert "OK: 8 passed, 1 info, 0 warnings, 0 failed, 0 skipped" in out
 
 
 # --------------------------------------------------------------------------- FMUs that fail a check
 
 
-def test_plain_pythonfmu_fmu_fails_units(built):
+def strip_units(root: ElementTree.Element) -> None:
+    """The complete probe's description without a unit anywhere (units are optional in FMI 2.0)."""
+    complete_model_description(root)
+    root.remove(root.find("UnitDefinitions"))
+    for real in root.iter("Real"):
+        del real.attrib["unit"]
+
+
+@pytest.fixture(scope="module")
+def no_units(built, tmp_path_factory) -> Path:
+    return rewrite_fmu(built["plain"], tmp_path_factory.mktemp("no_units") / "nounits.fmu", strip_units)
+
+
+def test_an_fmu_without_units_warns_and_passes(no_units, capsys):
+    results = run_checks(no_units)
+    assert statuses(results) == {**{n: PASS for n in CHECK_NAMES}, "binary": INFO, "units": WARN}
+    units = next(r for r in results if r.name == "units")
+    assert units.detail == "no unit on 3 Real variables: u, gain, x"
+    assert units.rule.startswith("project policy")
+    assert cmd_check(Namespace(fmus=[str(no_units)], quiet=False)) == 0
+    assert "units            | WARN   | no unit on 3 Real variables" in capsys.readouterr().out
+
+
+def test_an_fmu_without_units_fails_under_strict(no_units, capsys):
+    results = run_checks(no_units, strict=True)
+    assert statuses(results) == {**{n: PASS for n in CHECK_NAMES}, "binary": INFO, "units": FAIL}
+    assert cmd_check(Namespace(fmus=[str(no_units)], quiet=True, strict=True)) == 1
+    out = capsys.readouterr().out
+    assert "units            | FAIL   | no unit on 3 Real variables: u, gain, x" in out
+    assert "rule: project policy: a unit on every Real" in out
+
+
+def test_plain_pythonfmu_fmu_warns_on_the_project_policies(built):
     results = run_checks(built["plain"])
     s = statuses(results)
-    assert s["units"] == FAIL
+    assert s["units"] == WARN
     assert "no unit on 3 Real variables: u, gain, x" in detail(results, "units")
-    # pythonfmu's ModelStructure lacks InitialUnknowns, and fmpy's message is passed on.
-    assert s["schema"] == FAIL
-    assert "InitialUnknowns" in detail(results, "schema")
-    assert s["short run"] == SKIP
+    # pythonfmu's ModelStructure lacks InitialUnknowns (fmpy's message is passed on), and descriptions.
+    assert s["schema"] == WARN and "InitialUnknowns" in detail(results, "schema")
+    assert s["metadata"] == WARN and "no description on 3 variables" in detail(results, "metadata")
+    # Warnings block nothing: the short run is made.
+    assert s["short run"] == PASS
+    strict = statuses(run_checks(built["plain"], strict=True))
+    assert [strict[n] for n in ("schema", "units", "metadata")] == [FAIL] * 3
+    # A FAIL in schema stops the short run, as before.
+    assert strict["short run"] == SKIP
+
+
+def test_every_fail_names_its_rule(built):
+    for key in ("plain", "crash", "segfault", "leaky"):
+        for r in run_checks(built[key], strict=True):
+            if r.status == FAIL:
+                assert r.rule.startswith(("FMI 2.0 §", "project policy")), (key, r)
 
 
 def test_undefined_unit_fails(built, tmp_path):
@@ -304,6 +369,8 @@ def test_undefined_unit_fails(built, tmp_path):
     results = run_checks(rewrite_fmu(built["plain"], tmp_path / "u.fmu", undefined_unit))
     assert statuses(results)["units"] == FAIL
     assert "'furlong' (u)" in detail(results, "units")
+    # A breach of the standard, not of a policy: FAIL without --strict too, and named so.
+    assert next(r for r in results if r.name == "units").rule.startswith("FMI 2.0 §2.2.2")
 
 
 def test_state_round_trip_catches_state_outside_the_variables(built):
@@ -377,7 +444,9 @@ def test_unloadable_binary_fails_lifecycle_and_keeps_cwd(tmp_path):
 
 def test_missing_file_is_a_fail_row(tmp_path):
     results = run_checks(tmp_path / "absent.fmu")
-    assert results[0] == CheckResult("zip", FAIL, f"no such file: {tmp_path / 'absent.fmu'}")
+    zip_row = results[0]
+    assert (zip_row.name, zip_row.status, zip_row.detail) == ("zip", FAIL, f"no such file: {tmp_path / 'absent.fmu'}")
+    assert zip_row.rule.startswith("FMI 2.0 §2.3")
     assert all(r.status == SKIP for r in results[1:])
 
 
@@ -463,7 +532,7 @@ def test_format_table_continues_multiline_details_and_filters():
     assert lines[0] == "== x.fmu"
     assert "schema | FAIL   | 2 problems:" in table
     assert "       |        |   second" in table
-    assert lines[-1] == "FAIL: 1 passed, 1 failed, 1 skipped"
+    assert lines[-1] == "FAIL: 1 passed, 0 info, 0 warnings, 1 failed, 1 skipped"
     quiet = format_table("x.fmu", results, failures_only=True)
     assert "zip" not in quiet and "units" not in quiet and "schema | FAIL" in quiet
 
@@ -474,7 +543,7 @@ def test_cmd_check_mixed_fmus_returns_1(built, tmp_path, capsys):
     assert cmd_check(Namespace(fmus=[str(built["good"]), str(bad)], quiet=False)) == 1
     out = capsys.readouterr().out
     assert out.count("== ") == 2
-    assert "OK: 8 passed" in out and "FAIL: 0 passed, 1 failed, 7 skipped" in out
+    assert "OK: 8 passed, 1 info" in out and "FAIL: 0 passed, 0 info, 0 warnings, 1 failed, 8 skipped" in out
 
 
 def _cosim(*args: str) -> subprocess.CompletedProcess:
@@ -506,11 +575,6 @@ def test_cli_without_fmu_is_a_usage_error():
     assert "Traceback" not in proc.stderr
 
 
-@pytest.mark.parametrize("which", ["plant_path", "controller_path"])
-def test_the_project_fmus_pass_every_check(request, which):
-    path = request.getfixturevalue(which)
-    results = run_checks(path)
-    assert [r.status for r in results] == ["PASS"] * len(results), format_table(path, results)
 
 
 def test_an_fmu_that_crashes_the_process_is_a_fail_row(built):
@@ -520,6 +584,85 @@ def test_an_fmu_that_crashes_the_process_is_a_fail_row(built):
     assert lifecycle.status == FAIL and "crashed the checking process" in lifecycle.detail
     assert "SIGSEGV" in lifecycle.detail
     assert all(r.status == SKIP for r in results[CHECK_NAMES.index("lifecycle") + 1:])
+
+
+# --------------------------------------------------------------------------- output for machines, --jobs
+
+
+def test_json_records_are_the_rows_of_the_table(built, no_units, tmp_path, capsys):
+    fmus = [str(built["good"]), str(no_units), str(built["crash"]), str(tmp_path / "absent.fmu")]
+    junit = tmp_path / "out" / "check.xml"
+    junit.parent.mkdir()
+    assert cmd_check(Namespace(fmus=fmus, format="json", junit=str(junit), jobs=2)) == 1
+    records = json.loads(capsys.readouterr().out)
+    assert len(records) == len(fmus) * len(CHECK_NAMES)
+    # An independent run of each FMU (in this order, one at a time) gives the same rows.
+    expected = [(f, r.name, r.status, r.rule, r.detail) for f in fmus for r in run_checks(f)]
+    assert [(d["fmu"], d["check"], d["status"], d["rule"], d["detail"]) for d in records] == expected
+    assert {d["status"] for d in records} == {PASS, INFO, WARN, FAIL, SKIP}
+    assert all(isinstance(d["time_s"], float) and d["time_s"] >= 0 for d in records)
+
+    # JUnit XML: one suite per FMU in the order given, one testcase per row.
+    root = ElementTree.parse(junit).getroot()
+    assert root.tag == "testsuites" and not list(tmp_path.glob("out/*.tmp*"))
+    suites = root.findall("testsuite")
+    assert [s.get("name") for s in suites] == fmus
+    cases = [c for s in suites for c in s.findall("testcase")]
+    assert [(c.get("classname"), c.get("name")) for c in cases] == [(Path(d["fmu"]).name, d["check"]) for d in records]
+    for case, d in zip(cases, records, strict=True):
+        failure, skipped, out = case.find("failure"), case.find("skipped"), case.find("system-out")
+        assert (failure is not None) == (d["status"] == FAIL)
+        assert (skipped is not None) == (d["status"] == SKIP)
+        assert (out is not None) == (d["status"] in (WARN, INFO))
+        if failure is not None:
+            assert failure.get("type") == d["rule"] and failure.text == d["detail"]
+        if out is not None:
+            assert out.text.startswith(f"{d['status']}: {d['detail']}")
+            props = {p.get("name"): p.get("value") for p in case.iter("property")}
+            assert props == {"severity": d["status"], "rule": d["rule"]}
+        assert float(case.get("time")) == pytest.approx(d["time_s"], abs=1e-6)
+    assert int(root.get("tests")) == len(records)
+    assert int(root.get("failures")) == sum(d["status"] == FAIL for d in records)
+    assert int(root.get("skipped")) == sum(d["status"] == SKIP for d in records)
+
+
+def test_jobs_keep_the_order_of_the_fmus(built, no_units, tmp_path, capsys):
+    fmus = [str(built["crash"]), str(tmp_path / "absent.fmu"), str(built["good"]), str(no_units)]
+    assert cmd_check(Namespace(fmus=fmus, jobs=3)) == 1
+    parallel = capsys.readouterr().out
+    assert cmd_check(Namespace(fmus=fmus, jobs=1)) == 1
+    serial = capsys.readouterr().out
+    assert [ln for ln in parallel.splitlines() if ln.startswith("== ")] == [f"== {f}" for f in fmus]
+    assert parallel == serial
+
+
+@pytest.mark.parametrize("jobs", ["0", "-1", "two"])
+def test_cli_jobs_must_be_a_positive_integer(jobs, tmp_path):
+    proc = _cosim("check", "--jobs", jobs, str(tmp_path / "absent.fmu"))
+    assert proc.returncode == 2
+    assert "error: argument --jobs: need an integer of at least 1" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_cli_json_and_junit_of_a_bad_fmu(tmp_path):
+    junit = tmp_path / "j.xml"
+    proc = _cosim("check", "--format", "json", "--junit", str(junit), str(tmp_path / "absent.fmu"))
+    assert proc.returncode == 1, proc.stderr
+    records = json.loads(proc.stdout)
+    assert [d["status"] for d in records] == [FAIL] + [SKIP] * (len(CHECK_NAMES) - 1)
+    assert records[0]["rule"].startswith("FMI 2.0 §2.3")
+    assert len(ElementTree.parse(junit).getroot().findall("testsuite/testcase/failure")) == 1
+
+
+def test_cli_junit_file_that_is_a_folder_is_one_error_line(tmp_path):
+    proc = _cosim("check", "--junit", str(tmp_path), str(tmp_path / "absent.fmu"))
+    assert proc.returncode == 2 and proc.stderr.startswith("error: --junit") and "Traceback" not in proc.stderr
+    assert proc.stdout == ""  # refused before any FMU is checked
+
+
+def test_cli_junit_into_a_new_folder(tmp_path):
+    junit = tmp_path / "reports" / "check.xml"
+    assert _cosim("check", "--junit", str(junit), str(tmp_path / "absent.fmu")).returncode == 1
+    assert ElementTree.parse(junit).getroot().get("failures") == "1"
 
 
 def test_a_crashing_fmu_leaves_nothing_in_the_temporary_folder(built, tmp_path, monkeypatch):

@@ -1,4 +1,4 @@
-"""The child process of :func:`cosim.check.battery.run_checks`: ``python -m cosim.check FMU [WORKDIR]``.
+"""The child process of :func:`cosim.check.battery.run_checks`: ``python -m cosim.check FMU [WORKDIR] [--strict]``.
 
 Runs the battery on one FMU in this process and prints one JSON line per result as it is known.
 """
@@ -11,7 +11,9 @@ from pathlib import Path
 
 from cosim.check.battery import run_battery
 
-run_battery(Path(sys.argv[1]), report=lambda r: print(json.dumps(asdict(r)), flush=True),
-            workdir=sys.argv[2] if len(sys.argv) > 2 else None)
+strict = "--strict" in sys.argv[2:]
+positional = [a for a in sys.argv[1:] if a != "--strict"]
+run_battery(Path(positional[0]), report=lambda r: print(json.dumps(asdict(r)), flush=True),
+            workdir=positional[1] if len(positional) > 1 else None, strict=strict)
 sys.stdout.flush()
 os._exit(0)  # skip interpreter teardown: a broken FMU may have corrupted it

@@ -128,7 +128,20 @@ def cmd_check(args) -> int:
     """The compliance battery (fmpy is imported here: only ``check`` needs it at once)."""
     from cosim.check.battery import cmd_check as check
 
+    if args.junit:
+        validate.writable_file("--junit", args.junit)
     return check(args)
+
+
+def _positive_int(text: str) -> int:
+    """``--jobs``: an integer ≥ 1 (anything else is a usage error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"need an integer of at least 1, got {text!r}")
+    return value
 
 
 def invoked_name(argv0: str) -> str:
@@ -212,11 +225,21 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     compare.add_parser(sub)
 
     p = sub.add_parser("check", help="compliance battery for FMI 2.0 co-simulation FMUs",
-                       description="Check each FMU (archive safety, modelDescription, schema, units, binary, "
-                       "lifecycle, state round trip, short run) and print a PASS/FAIL/SKIP table; "
-                       "exit 1 if any check failed.")
+                       description="Check each FMU (archive safety, modelDescription, schema, units, metadata, "
+                       "binary, lifecycle, state round trip, short run) and print a table of PASS/INFO/WARN/FAIL/SKIP "
+                       "rows: FAIL breaks a rule of the FMI 2.0 standard (named in the row), WARN is legal but weak, "
+                       "INFO is a note; exit 1 only if a check failed.")
     p.add_argument("fmus", nargs="+", metavar="FMU", help="FMU files to check")
     p.add_argument("--quiet", action="store_true", help="list only the failed checks of each FMU")
+    p.add_argument("--strict", action="store_true",
+                   help="the project's policies (a unit on every Real, complete InitialUnknowns, a description "
+                   "on every variable) are FAILs instead of WARNs")
+    p.add_argument("--format", choices=("table", "json"), default="table",
+                   help="table (default) or json: one record per row (fmu, check, status, rule, detail, time_s) "
+                   "as a JSON array on stdout")
+    p.add_argument("--junit", metavar="FILE", help="also write the rows as JUnit XML to FILE (one testcase a row)")
+    p.add_argument("--jobs", type=_positive_int, default=1, metavar="N",
+                   help="check N FMUs at once in parallel worker processes (default 1); output keeps the order given")
     p.set_defaults(func=cmd_check)
     return parser
 
