@@ -99,11 +99,11 @@ def test_fmu_bundles_only_its_own_stdlib_runtime(linear_path):
 
 
 def test_fmu_passes_the_check_battery(linear_path):
-    from cosim.check.battery import FAIL, run_checks
+    from cosim.check.battery import CHECKS, FAIL, run_checks
 
     results = run_checks(linear_path)
     assert [r for r in results if r.status == FAIL] == []
-    assert len(results) == 8
+    assert len(results) == len(CHECKS)
 
 
 def test_law_matches_independent_numpy(component, linear_path, lqr_K):
