@@ -27,6 +27,7 @@ from fmpy.validation import validate_fmu
 
 from control_design.design import design_to_dict, save_design
 from cosim.build import fmudoc
+from cosim.build.metadata import project_version
 from cosim.master import archive
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,7 +211,7 @@ def test_the_references_agree_with_the_loop_and_each_other(built):
 
 def test_cross_check_folder_passes_fmpys_validation(cross_check):
     root, folders = cross_check
-    version = fmudoc.tool_version()
+    version = project_version()
     for folder in folders:
         assert folder.relative_to(root).parts == ("fmus", "2.0", "cs", fmpy.platform, "ts-pdc-cosim", version,
                                                   folder.name)

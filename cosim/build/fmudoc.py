@@ -24,7 +24,6 @@ Applies to any FMU once it is built (ArmPlant, TSPDCController, ArmPlantC, Linea
 from __future__ import annotations
 
 import html
-import importlib.metadata
 import io
 import math
 import zipfile
@@ -40,6 +39,7 @@ from atomicio.files import atomic_path, atomic_write_bytes, atomic_write_text
 from control_design.scenario import PAPER_START, PAPER_STEP, PAPER_T_END
 from cosim.build import BuildError
 from cosim.build.docgen import interface_table
+from cosim.build.metadata import PROJECT, project_version
 from cosim.master.loop import Schedule, run
 from cosim.master.system import System, connect_by_name
 
@@ -50,21 +50,11 @@ MAX_REF_COLUMNS = 10
 #: Largest CSV file the cross-check rules accept (bytes).
 MAX_CSV_BYTES = 1_000_000
 #: The exporting tool, as the cross-check folder names it.
-TOOL_NAME = "ts-pdc-cosim"
 #: Time between the rows of a ``_ref.csv`` (s): every 10th communication point of the paper's 1 ms step
 #: (the ``_in.csv`` keeps every one). ``_ref.opt`` says so as OutputIntervalLength.
 REF_OUTPUT_INTERVAL = 0.01
 #: The relative tolerance written to ``_ref.opt`` when the DefaultExperiment gives none.
 DEFAULT_REL_TOL = 1e-4
-
-
-def tool_version() -> str:
-    """The installed version of this project (the cross-check folder's ``<Tool_Version>``)."""
-    try:
-        return importlib.metadata.version(TOOL_NAME)
-    except importlib.metadata.PackageNotFoundError:
-        raise BuildError(f"{TOOL_NAME} is not installed (pip install -e .): its version names the "
-                         "cross-check folder") from None
 
 
 @dataclass(frozen=True)
@@ -435,7 +425,7 @@ def shipped_files(fmu: str | Path) -> dict[str, bytes]:
 def cross_check_folder(root: str | Path, fmu: str | Path) -> Path:
     """``root/fmus/2.0/cs/<platform>/ts-pdc-cosim/<version>/<Model>``: where ``fmu`` goes."""
     md = read_model_description(str(fmu))
-    return Path(root, "fmus", md.fmiVersion, "cs", fmpy.platform, TOOL_NAME, tool_version(), model_name(md))
+    return Path(root, "fmus", md.fmiVersion, "cs", fmpy.platform, PROJECT, project_version(), model_name(md))
 
 
 def readme_text(fmu: str | Path) -> str:
@@ -450,7 +440,7 @@ def readme_text(fmu: str | Path) -> str:
     source = source[:1].lower() + source[1:]
     inputs = f"`{name}_in.csv` holds its inputs at every communication point; " if f"{name}_in.csv" in files else ""
     return (f"# {md.modelName}\n\n{md.description or ''}\n\n"
-            f"Exported by {TOOL_NAME} {tool_version()} ({md.generationTool}), FMI {md.fmiVersion} co-simulation, "
+            f"Exported by {PROJECT} {project_version()} ({md.generationTool}), FMI {md.fmiVersion} co-simulation, "
             f"platform {fmpy.platform}. The FMU carries its own documentation in `documentation/index.html`.\n\n"
             f"`{name}_ref.csv` is the reference result: {source} {inputs}"
             f"`{name}_ref.opt` gives the experiment. Simulated with a fixed communication step equal to "
