@@ -25,15 +25,14 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
-import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from atomicio.files import atomic_path
 from control_design.scenario import PAPER_STEP, PAPER_T_END, PAPER_X0
 from cosim.build import BuildError
 from cosim.build.metadata import PROJECT, provenance_attributes
+from cosim.build.pythonfmus import write_with_model_description
 from plant_fmu.model import STATE_NAMES
 
 #: File and model identifier of the closed-loop FMU.
@@ -188,7 +187,8 @@ def build_closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, out_dir
             c.make_fmu(f"{name}.fmu", step, sequential=sequential)
             if problems.errors:
                 raise BuildError(f"fmu-manipulation-toolbox: {problems.errors[0]}")
-            _write_with_units(stage / f"{name}.fmu", target, mds)
+            # the library writes no units: each exposed Real gets its embedded FMU's
+            write_with_model_description(stage / f"{name}.fmu", target, lambda xml: add_units(xml, mds))
     except container_error as e:
         raise BuildError(f"fmu-manipulation-toolbox cannot build {name}.fmu: {e}") from None
     finally:
@@ -267,14 +267,3 @@ def add_units(xml: bytes, mds: dict) -> bytes:
                        author=PROJECT)  # the library puts the login name of whoever built it
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
-
-
-def _write_with_units(built: Path, target: Path, mds: dict) -> None:
-    """Copy the container ``built`` to ``target`` in one rename, its modelDescription given units."""
-    with zipfile.ZipFile(built) as z:
-        entries = [(info, z.read(info.filename)) for info in z.infolist()]
-    with atomic_path(target) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for info, data in entries:
-            if info.filename == "modelDescription.xml":
-                data = add_units(data, mds)
-            z.writestr(info, data)

@@ -14,6 +14,7 @@ import re
 import sys
 import tempfile
 import zipfile
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -135,8 +136,8 @@ def finish_model_description(xml: bytes, units: dict[str, str], starts: dict[str
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _finish(built: Path, target: Path, units: dict[str, str], starts: dict[str, float]) -> Path:
-    """Write the FMU pythonfmu ``built`` to ``target`` with its modelDescription finished.
+def write_with_model_description(built: Path, target: Path, edit: Callable[[bytes], bytes]) -> Path:
+    """Write the FMU ``built`` to ``target`` with its modelDescription.xml replaced by ``edit(xml)``.
 
     The new FMU replaces ``target`` in one rename (atomicio): a reader of the folder, or a
     concurrent build, sees the old FMU or the new one, never half of one.
@@ -146,9 +147,14 @@ def _finish(built: Path, target: Path, units: dict[str, str], starts: dict[str, 
     with atomic_path(target) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for info, data in entries.items():
             if info.filename == "modelDescription.xml":
-                data = finish_model_description(data, units, starts)
+                data = edit(data)
             z.writestr(info.filename, data)
     return target
+
+
+def _finish(built: Path, target: Path, units: dict[str, str], starts: dict[str, float]) -> Path:
+    """Write the FMU pythonfmu ``built`` to ``target`` with its modelDescription finished."""
+    return write_with_model_description(built, target, lambda xml: finish_model_description(xml, units, starts))
 
 
 def build_plant(out_dir: str | Path) -> Path:
