@@ -37,7 +37,7 @@ ALLOWED = {
     # documentation and reference results of built FMUs: runs them with the master, plots with matplotlib
     "cosim.build.fmudoc": ({"atomicio", "control_design.scenario", "cosim.build", "cosim.master"},
                            {"fmpy", "numpy", "matplotlib"}),
-    "cosim.check": ({"atomicio", "cosim.master"}, {"fmpy", "numpy"}),
+    "cosim.check": ({"atomicio", "cosim.master", "native"}, {"fmpy", "numpy"}),
     "cosim.analysis": ({"atomicio", "cosim.master", "control_design", "plant_fmu", "controller_fmu"},
                        {"numpy", "scipy", "matplotlib"}),
     "cosim.cli": (RUNTIME | {"atomicio", "control_design", "cosim.master", "cosim.build", "cosim.check",

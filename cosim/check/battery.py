@@ -13,10 +13,10 @@ InitialUnknowns, a description on every variable) are FAILs instead of WARNs.
 A check that depends on one that failed or was skipped is skipped rather than
 run, so one root cause gives one FAIL and not a cascade of them.
 
-The battery runs in a child Python process that loads the FMU's binary, so a
-binary that crashes or hangs, or a pythonfmu slave whose exception corrupts the
-interpreter, becomes a FAIL row instead of taking the checker down. Python-level
-failures (a slave raising, an FMI call returning a non-OK status) are FAIL rows too.
+The XML rows run in this process (they load no binary). The binary rows run in the native probe
+(:mod:`cosim.check.probe`, ``native/check/probe.c``): a C process per FMU that loads the binary with
+dlopen as any C host does, so an undeclared dependency fails to load, and announces each FMI call
+before making it, so a crash or a hang is a FAIL row naming the call and its arguments.
 """
 
 from __future__ import annotations
@@ -24,30 +24,19 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import struct
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import fmpy
 import numpy as np
-from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2False,
-    fmi2Fatal,
-    fmi2OK,
-    fmi2True,
-)
 from fmpy.model_description import ModelDescription
 from fmpy.validation import validate_fmu
 
+from cosim.check import probe
 from cosim.master import archive
-from cosim.master.fmu import Component, MessageLog, status_name
 
 PASS = "PASS"
 FAIL = "FAIL"
@@ -70,28 +59,33 @@ RULE_DESCRIPTION = "project policy: a description on every variable (optional in
 RULE_EXPERIMENT = "FMI 2.0 §2.2.5 DefaultExperiment (optional; without it a tool must guess)"
 RULE_BINARY = "FMI 2.0 §2.3 (binaries/<platform>/<modelIdentifier>.<ext> for the platform used)"
 RULE_EXECUTION_TOOL = "FMI 2.0 §4.3.1 needsExecutionTool"
+RULE_LOAD = ("FMI 2.0 §2.1, §2.3 (a binary loads in any C host: every library it needs linked into it or "
+             "shipped, none assumed of the host)")
+RULE_FUNCTIONS = ('FMI 2.0 §2.1 (the binary exports every fmi2 function of co-simulation; fmi2GetVersion "2.0", '
+                  'fmi2GetTypesPlatform "default")')
+RULE_INSTANTIATE = "FMI 2.0 §2.1.5 fmi2Instantiate (an instance for any visible and loggingOn; NULL only on failure)"
+RULE_LOGGER = "FMI 2.0 §2.1.5 fmi2CallbackFunctions (the logger gets the componentEnvironment given to fmi2Instantiate)"
 RULE_CALLS = "FMI 2.0 §2.1.3, §4.2.4 (a valid calling sequence: every call returns fmi2OK or fmi2Warning)"
+RULE_RESET = "FMI 2.0 §2.1.6 fmi2Reset (the instance as after fmi2Instantiate: a rerun equals a fresh instance's)"
+RULE_WRONG_STATE = ("FMI 2.0 §4.2.4 (fmi2DoStep is allowed only in slaveInitialized: a call in another state is "
+                    "not allowed, and an FMU should refuse it with fmi2Error; the standard does not require it)")
+RULE_REFERENCE = ("FMI cross-check rules (fmpy.cross_check.validate_signal: at most 10 % of the samples outside "
+                  "the band around <Model>_ref.csv)")
 RULE_STATUS_WARNING = "FMI 2.0 §2.1.3 (fmi2Warning: legal, but the call did not go as asked)"
 RULE_CRASH = "FMI 2.0 §2.1.3 (an FMI function returns a status, fmi2Fatal at worst; it does not end the host)"
 RULE_STATE = "FMI 2.0 §2.1.8 (fmi2SetFMUstate restores the state saved by fmi2GetFMUstate, also serialized)"
 RULE_RUN = "FMI 2.0 §4.2.2 (fmi2DoStep over the default experiment, finite Real outputs)"
 
-#: Communication step used when the FMU's DefaultExperiment gives none (s).
-DEFAULT_STEP_SIZE = 1e-3
-#: doStep calls in the first run of the lifecycle check.
-LIFECYCLE_STEPS = 3
-#: doStep calls between getting and setting a state in the round-trip check.
-STATE_STEPS = 5
-#: Longest simulated time of the short run (s): enough to exercise stepping, cheap for any FMU.
-SHORT_RUN_MAX_TIME = 0.1
+#: The MA FMU Compliance Checker's defaults: the span when the DefaultExperiment has no stopTime (s),
+#: and the number of steps when it has no stepSize.
+DEFAULT_SPAN = 10.0
+DEFAULT_STEPS = 100
+#: Most doStep calls of the short run: a run stays ~10 ms for a cheap native FMU (stop time capped).
+MAX_SHORT_RUN_STEPS = 1000
+#: Most samples of a signal outside the cross-check band (a fraction), as fmpy.cross_check allows.
+REFERENCE_OUTLIERS = 0.1
 #: Names listed in one detail line before "and N more".
 MAX_LISTED = 5
-
-#: Instances left behind after fmi2Fatal. They may not be freed, yet their C side keeps
-#: a pointer to the logger callbacks: holding the Python objects for the life of the
-#: process stops those pointers from dangling if the FMU ever logs again.
-_ABANDONED: list[Component] = []
-
 
 @dataclass(frozen=True)
 class CheckResult:
@@ -118,10 +112,6 @@ class CheckResult:
     time_s: float = 0.0
 
 
-class _StatusError(Exception):
-    """An FMI call returned a status other than fmi2OK that fmpy let through (a warning)."""
-
-
 @dataclass
 class _Context:
     """What earlier checks found out about one FMU, for the later ones."""
@@ -132,6 +122,15 @@ class _Context:
     md: ModelDescription | None = None
     inspection: archive.Inspection | None = None
     names: list[str] = field(default_factory=list)
+    timeout_s: float = 300.0
+    #: The probe's plan and what it said (set at the first binary row).
+    plan: probe.Plan | None = None
+    probed: probe.ProbeRun | None = None
+    #: The Real values the short run records (``(valueReference, name)``), whether its steps were capped,
+    #: and the FMU's reference result (``(where, table or None)``) if it ships one.
+    recs: list[tuple[int, str]] = field(default_factory=list)
+    capped: bool = False
+    reference: tuple[str, np.ndarray | None] | None = None
     _unzipped: dict[str, Path] = field(default_factory=dict)
 
     def unzipped(self, purpose: str) -> Path:
@@ -188,14 +187,17 @@ def _float_or(text: Any, default: float | None) -> float | None:
         return default
 
 
-def _experiment(md: ModelDescription) -> tuple[float, float, float | None]:
-    """``(startTime, stepSize, stopTime)`` from the DefaultExperiment, with this module's defaults."""
+def _experiment(md: ModelDescription) -> tuple[float, float, float]:
+    """``(startTime, stepSize, stopTime)`` (s) from the DefaultExperiment, with the MA checker's defaults:
+    stopTime startTime + DEFAULT_SPAN, stepSize (stopTime - startTime) / DEFAULT_STEPS."""
     ex = md.defaultExperiment
     start = _float_or(ex.startTime if ex else None, 0.0)
     step = _float_or(ex.stepSize if ex else None, None)
     stop = _float_or(ex.stopTime if ex else None, None)
+    if stop is None or not stop > start:
+        stop = start + DEFAULT_SPAN
     if step is None or not step > 0:
-        step = DEFAULT_STEP_SIZE
+        step = (stop - start) / DEFAULT_STEPS
     return start, step, stop
 
 
@@ -204,95 +206,6 @@ def _real_outputs(md: ModelDescription) -> list[Any]:
     reals = [v for v in md.modelVariables if v.type == "Real"]
     outputs = [v for v in reals if v.causality == "output"]
     return outputs or reals
-
-
-def _call_failure(error: Exception, log: MessageLog) -> str:
-    """The failed call and, when the FMU logged why, its reason: one detail line."""
-    detail = str(error).rstrip(".")
-    problem = log.last_problem()
-    if problem is not None:
-        lines = [ln for ln in problem.text.strip().splitlines() if ln.strip()]
-        # A Python traceback ends with the useful line.
-        detail += f"; FMU {problem.status.capitalize()}: {lines[-1].strip() if lines else ''}"
-    return detail
-
-
-def _ok(function: str, status: int) -> None:
-    """Insist on fmi2OK: fmpy raises for discard and worse but lets warnings through."""
-    if status != fmi2OK:
-        raise _StatusError(f"{function} returned fmi2{status_name(status).capitalize()}")
-
-
-@contextmanager
-def _slave(ctx: _Context, log: MessageLog, purpose: str):
-    """An instantiated FMU (its FMU2Slave), freed on exit.
-
-    freeInstance is part of what is checked, so an error in it propagates on a
-    normal exit; after another error it is attempted quietly -- except after
-    fmi2Fatal, where the FMI standard allows no further call at all.
-    """
-    # The checker judges every returned status itself: a logged error alone is not a failed call.
-    comp = Component(ctx.path, f"check_{purpose}", unzip_dir=str(ctx.unzipped(purpose)), md=ctx.md,
-                     messages=log, errors_from_log=False)
-    try:
-        comp.instantiate(logging_on=True)
-    except Exception:
-        comp.free(unload=True)
-        raise
-    try:
-        yield comp.slave
-    except FMICallException as e:
-        if e.status == fmi2Fatal:
-            _ABANDONED.append(comp)
-        else:
-            _free_quietly(comp)
-        raise
-    except BaseException:
-        _free_quietly(comp)
-        raise
-    else:
-        comp.free(unload=True)
-
-
-def _free_quietly(comp: Component) -> None:
-    """Free an instance during error handling, where a second error would hide the first."""
-    try:
-        comp.free(unload=True)
-    except Exception:  # broad on purpose: the original error is the one to report
-        pass
-
-
-def _initialize(fmu: FMU2Slave, start: float) -> None:
-    """setupExperiment + enter/exitInitializationMode, each required to return fmi2OK."""
-    _ok("fmi2SetupExperiment", fmu.setupExperiment(startTime=start))
-    _ok("fmi2EnterInitializationMode", fmu.enterInitializationMode())
-    _ok("fmi2ExitInitializationMode", fmu.exitInitializationMode())
-
-
-def _steps(fmu: FMU2Slave, t0: float, h: float, n: int, state_may_be_set: bool = False) -> float:
-    """``n`` doSteps of ``h`` from ``t0``; returns the end time.
-
-    The FMI call is made directly because fmpy's ``doStep`` drops the status,
-    and a warning has to be seen. Times are ``t0 + k*h`` rather than a running
-    sum so that two runs from the same state ask for exactly the same points.
-    """
-    flag = fmi2False if state_may_be_set else fmi2True
-    for k in range(n):
-        _ok("fmi2DoStep", fmu.fmi2DoStep(fmu.component, t0 + k * h, h, flag))
-    return t0 + n * h
-
-
-def _bits(values: Sequence[float]) -> bytes:
-    """IEEE-754 bytes of the values: equality here is bit for bit, NaN payloads included."""
-    return struct.pack(f"<{len(values)}d", *values)
-
-
-def _first_difference(names: Sequence[str], a: Sequence[float], b: Sequence[float]) -> str:
-    """``name: expected x, got y`` for the first value that differs, for the FAIL detail."""
-    for name, x, y in zip(names, a, b, strict=True):
-        if _bits([x]) != _bits([y]):
-            return f"{name}: expected {x!r}, got {y!r}"
-    return "no difference"
 
 
 # --------------------------------------------------------------------------- the checks
@@ -393,7 +306,7 @@ def _check_metadata(ctx: _Context) -> Outcome:
         found.append((_policy(ctx), f"no description on {_plural(len(undescribed), 'variable')}: "
                       f"{_listing(undescribed)}", RULE_DESCRIPTION))
     if md.defaultExperiment is None:
-        found.append((WARN, f"no DefaultExperiment: the battery uses a step of {DEFAULT_STEP_SIZE:g} s",
+        found.append((WARN, f"no DefaultExperiment: the battery runs {DEFAULT_SPAN:g} s in {DEFAULT_STEPS} steps",
                       RULE_EXPERIMENT))
     if found:
         return _worst(*found)
@@ -412,120 +325,175 @@ def _check_binary(ctx: _Context) -> Outcome:
     return PASS, member
 
 
-def _check_lifecycle(ctx: _Context) -> Outcome:
-    """instantiate, initialize, step, reset, initialize, step, terminate, freeInstance: all fmi2OK."""
-    start, h, _ = _experiment(ctx.md)
-    log = MessageLog(format_messages=True)
+def _find_table(ctx: _Context, suffix: str) -> tuple[str, Path] | None:
+    """``<model>_ref.csv`` or ``_in.csv`` (``suffix``): in the archive's ``documentation/`` (named after
+    modelName or modelIdentifier), else next to the .fmu file as in the FMI cross-check layout."""
+    folder = ctx.unzipped("probe")
+    for stem in dict.fromkeys([ctx.md.modelName, ctx.inspection.model_identifier]):
+        member = f"documentation/{stem}{suffix}"
+        if member in ctx.names and (folder / member).is_file():
+            return member, folder / member
+    beside = ctx.path.with_name(ctx.path.stem + suffix)
+    return (beside.name, beside) if beside.is_file() else None
+
+
+def _read_table(path: Path) -> np.ndarray | None:
+    """A cross-check CSV (a header of names, time first) as a structured array, or None if unreadable."""
+    from fmpy.util import read_csv
+
     try:
-        with _slave(ctx, log, "lifecycle") as fmu:
-            _initialize(fmu, start)
-            _steps(fmu, start, h, LIFECYCLE_STEPS)
-            _ok("fmi2Reset", fmu.reset())
-            _initialize(fmu, start)
-            _steps(fmu, start, h, 1)
-            _ok("fmi2Terminate", fmu.terminate())
-    except FMICallException as e:
-        return FAIL, _call_failure(e, log), RULE_CALLS
-    except _StatusError as e:
-        return WARN, _call_failure(e, log) + " (the rest of the sequence not run)", RULE_STATUS_WARNING
-    return PASS, f"{LIFECYCLE_STEPS} steps of {h:g} s, reset, re-initialized, stepped, terminated, freed"
-
-
-def _read(fmu: FMU2Slave, refs: Sequence[int]) -> list[float]:
-    """getReal of ``refs`` (none is allowed: some FMUs have no Real variable at all)."""
-    return fmu.getReal(list(refs)) if refs else []
-
-
-def _replay(fmu: FMU2Slave, state: Any, t: float, h: float, refs: Sequence[int]) -> list[float]:
-    """Set ``state`` (saved at time ``t``), take STATE_STEPS steps and read ``refs``."""
-    fmu.setFMUstate(state)
-    _steps(fmu, t, h, STATE_STEPS, state_may_be_set=True)
-    return _read(fmu, refs)
-
-
-def _state_mismatch(fmu: FMU2Slave, serialize: bool, start: float, h: float,
-                    variables: Sequence[Any]) -> str | None:
-    """Run the round trips on an initialized slave; describe the first mismatch, or None.
-
-    Both saved states are freed whatever happens, as the FMI standard requires.
-    """
-    names = [v.name for v in variables]
-    refs = [v.valueReference for v in variables]
-    # Leave the initial point first, so the saved state is not just the start values.
-    t_saved = _steps(fmu, start, h, 2, state_may_be_set=True)
-    state = fmu.getFMUstate()
-    try:
-        _steps(fmu, t_saved, h, STATE_STEPS, state_may_be_set=True)
-        reference = _read(fmu, refs)
-        again = _replay(fmu, state, t_saved, h, refs)
-        if _bits(again) != _bits(reference):
-            return f"after set state: {_first_difference(names, reference, again)}"
-        if not serialize:
-            return None
-        copy = fmu.deSerializeFMUstate(fmu.serializeFMUstate(state))
-        try:
-            again = _replay(fmu, copy, t_saved, h, refs)
-        finally:
-            fmu.freeFMUstate(copy)
-        if _bits(again) != _bits(reference):
-            return f"after (de)serialize: {_first_difference(names, reference, again)}"
+        table = read_csv(str(path))
+    except Exception:  # broad on purpose: a third party's file; an unreadable one is reported, not raised
         return None
-    finally:
-        fmu.freeFMUstate(state)
+    return table if table.dtype.names and len(table) >= 2 else None
 
 
-def _check_state(ctx: _Context) -> Outcome:
-    """get state, step, set state, step again: same outputs bit for bit; also via serialization."""
-    cs = ctx.md.coSimulation
-    if not cs.canGetAndSetFMUstate:
-        return SKIP, 'canGetAndSetFMUstate is not "true"'
-    start, h, _ = _experiment(ctx.md)
-    variables = _real_outputs(ctx.md)
-    log = MessageLog(format_messages=True)
-    try:
-        with _slave(ctx, log, "state") as fmu:
-            _initialize(fmu, start)
-            mismatch = _state_mismatch(fmu, cs.canSerializeFMUstate, start, h, variables)
-            _ok("fmi2Terminate", fmu.terminate())
-    except FMICallException as e:
-        return FAIL, _call_failure(e, log), RULE_STATE
-    except _StatusError as e:
-        return WARN, _call_failure(e, log) + " (the round trip not finished)", RULE_STATUS_WARNING
-    if mismatch:
-        return FAIL, mismatch, RULE_STATE
-    how = "get/set and serialize/deserialize" if cs.canSerializeFMUstate else "get/set (no serialization)"
-    return PASS, f"{how}: {_plural(len(variables), 'Real value')} equal bit for bit after {STATE_STEPS} steps"
+def _plan(ctx: _Context) -> probe.Plan:
+    """The probe's plan for this FMU: its binary, the experiment, the variables compared and recorded."""
+    md, cs = ctx.md, ctx.md.coSimulation
+    folder = ctx.unzipped("probe")
+    start, step, stop = _experiment(md)
+    n_steps = max(1, round((stop - start) / step))
+    ctx.capped = n_steps > MAX_SHORT_RUN_STEPS
+    n_steps = min(n_steps, MAX_SHORT_RUN_STEPS)
+    reals = [v for v in md.modelVariables if v.type == "Real"]
+    by_name = {v.name: v for v in reals}
+    outs = [(v.valueReference, v.name) for v in _real_outputs(md)]
+    recs = [(v.valueReference, v.name) for v in reals if v.causality == "output"]
+    found = _find_table(ctx, "_ref.csv")
+    ctx.reference = None
+    if found is not None:
+        table = _read_table(found[1])
+        ctx.reference = (found[0], table)
+        if table is not None:
+            recs += [(by_name[n].valueReference, n) for n in table.dtype.names[1:]
+                     if n in by_name and (by_name[n].valueReference, n) not in recs]
+    inputs, rows = [], []
+    found = _find_table(ctx, "_in.csv")
+    table = _read_table(found[1]) if found is not None else None
+    if table is not None:
+        columns = [n for n in table.dtype.names[1:] if n in by_name and by_name[n].causality == "input"]
+        inputs = [(by_name[n].valueReference, n) for n in columns]
+        rows = np.column_stack([table[table.dtype.names[0]]] + [table[n] for n in columns]).astype(float)
+    ctx.recs = recs
+    binary = folder / archive.binary_member(ctx.inspection.model_identifier)
+    return probe.Plan(library=binary, resource_uri=(folder / "resources").as_uri(), guid=md.guid, start=start,
+                      step=step, n_steps=n_steps, can_get=bool(cs.canGetAndSetFMUstate),
+                      can_serialize=bool(cs.canSerializeFMUstate), result=ctx.workdir / "short_run.f64",
+                      outs=outs, recs=recs, needs_python=bool(cs.needsExecutionTool), inputs=inputs,
+                      table=rows if inputs else ())
 
 
-def _check_short_run(ctx: _Context) -> Outcome:
-    """fmpy.simulate_fmu with default inputs for at most SHORT_RUN_MAX_TIME: finite Real outputs."""
-    start, _, stop = _experiment(ctx.md)
-    # The brief's min(stopTime or 1, 0.1), measured from startTime so a late start still runs forward.
-    span = stop - start if stop is not None and stop > start else 1.0
-    stop_time = start + min(span, SHORT_RUN_MAX_TIME)
-    log = MessageLog(format_messages=True)
-    # Our own, already vetted extraction: fmpy leaves its temporary copy behind when a run raises.
-    try:
-        # Not validate=True: the schema row has judged the description, and its WARNs must not stop the run.
-        result = fmpy.simulate_fmu(str(ctx.unzipped("short-run")), validate=False, fmi_type="CoSimulation",
-                                   start_time=start, stop_time=stop_time, logger=log.record,
-                                   debug_logging=True)
-    except FMICallException as e:
-        return FAIL, _call_failure(e, log), RULE_RUN
-    outputs = [v.name for v in ctx.md.modelVariables if v.type == "Real" and v.causality == "output"]
-    if len(result) == 0:
-        return FAIL, "simulate_fmu returned no samples", RULE_RUN
-    bad = [n for n in outputs if n in result.dtype.names and not np.all(np.isfinite(result[n]))]
-    absent = [n for n in outputs if n not in result.dtype.names]
+def _probe(ctx: _Context) -> probe.ProbeRun:
+    """The probe's rows for this FMU, run once (at the first binary row) in one native process."""
+    if ctx.probed is None:
+        ctx.plan = _plan(ctx)
+        ctx.probed = probe.run(ctx.plan, probe.ROWS, ctx.workdir / "plan.txt", ctx.timeout_s)
+    return ctx.probed
+
+
+#: The probe's rule keys -> the rules named.
+_PROBE_RULES = {"": "", "load": RULE_LOAD, "functions": RULE_FUNCTIONS, "execution_tool": RULE_EXECUTION_TOOL,
+                "calls": RULE_CALLS, "status_warning": RULE_STATUS_WARNING, "instantiate": RULE_INSTANTIATE,
+                "reset": RULE_RESET, "state": RULE_STATE, "wrong_state": RULE_WRONG_STATE}
+
+
+def _said(detail: str) -> str:
+    """A detail whose FMU message is a Python traceback (pythonfmu) keeps its last line: the error itself."""
+    head, sep, said = detail.partition("; FMU said: ")
+    lines = [ln.strip() for ln in said.splitlines() if ln.strip()]
+    return head + (f"; FMU said: {lines[-1]}" if sep and lines else "")
+
+
+def _probe_row(name: str) -> Callable[[_Context], Outcome]:
+    """The check of one probe row: its record, a crash in it, and for the short run the result's judgement."""
+
+    def check(ctx: _Context) -> Outcome:
+        run = _probe(ctx)
+        if name in run.crashed:
+            call, how = run.crashed[name]
+            what = f"hung in {call}: {how}" if how.startswith("no answer") else f"crashed in {call} {how}"
+            if name == "wrong state":
+                return WARN, f"{what}: expected fmi2Error for a call not allowed in this state", RULE_WRONG_STATE
+            return FAIL, f"{what}: expected it to return a status", RULE_CRASH
+        rec = run.rows.get(name)
+        if rec is None:
+            return SKIP, "not run: the probe stopped before it"
+        status, detail, rule = rec["status"], _said(rec["detail"]), _PROBE_RULES.get(rec["rule"], RULE_CALLS)
+        if name == "short run" and status in USABLE:
+            return _judge_short_run(ctx, (status, detail, rule))
+        return (status, detail, rule) if status in (FAIL, WARN, INFO) else (status, detail)
+
+    check.__doc__ = f"The probe's {name} row (native/check/probe.c)."
+    return check
+
+
+def _check_logger(ctx: _Context) -> Outcome:
+    """Every logger call, over every instance the probe made, passed back the componentEnvironment."""
+    run = _probe(ctx)
+    if run.bad_env:
+        return FAIL, (f"{run.bad_env} of {_plural(run.log_n, 'logger call')} passed componentEnvironment "
+                      f"{run.first_bad}: expected the componentEnvironment given to fmi2Instantiate"), RULE_LOGGER
+    if not run.log_n:
+        return PASS, "no message logged"
+    return PASS, f"{_plural(run.log_n, 'message')}, each with the componentEnvironment given to fmi2Instantiate"
+
+
+def _reference_problem(ctx: _Context, data: np.ndarray) -> str | None:
+    """The short run against the FMU's reference result by the cross-check rules, or None when it agrees."""
+    from fmpy.cross_check import validate_signal
+
+    label, ref = ctx.reference
+    if ref is None:
+        return f"{label}: not a readable CSV with a time column and two rows: expected a cross-check reference"
+    t = data[:, 0]
+    t_ref = np.asarray(ref[ref.dtype.names[0]], dtype=float)
+    t_stop = min(t[-1], t_ref[-1])
+    if t_stop <= t[0]:
+        return None
+    for j, (_, name) in enumerate(ctx.recs, start=1):
+        if name not in ref.dtype.names:
+            continue
+        y, y_ref = data[:, j], np.asarray(ref[name], dtype=float)
+        _, y_min, y_max, out = validate_signal(t=t, y=y, t_ref=t_ref, y_ref=y_ref, t_start=t[0], t_stop=t_stop)
+        if np.sum(out) / len(out) > REFERENCE_OUTLIERS:
+            band = np.linspace(t[0], t_stop, len(y_min))
+            k = int(np.argmax(out))
+            lo, hi = np.interp(t[k], band, y_min), np.interp(t[k], band, y_max)
+            off = y[k] - hi if y[k] > hi else lo - y[k]
+            return (f"{name} outside the band of {label} at {_plural(int(np.sum(out)), 'sample')} of {len(out)}, "
+                    f"first at t = {t[k]:g} s: {y[k]:.6g}, expected {lo:.6g} … {hi:.6g} (off by {off:.3g})")
+    return None
+
+
+def _judge_short_run(ctx: _Context, probe_outcome: tuple[str, str, str]) -> Outcome:
+    """The short run's result: finite Real outputs and, when the FMU ships one, its reference result."""
+    width = 1 + len(ctx.recs)
+    path = ctx.plan.result
+    data = np.fromfile(path, dtype="<f8") if path.is_file() else np.empty(0)
+    if data.size == 0 or data.size % width:
+        return FAIL, "the probe wrote no result: expected one row per communication point", RULE_RUN
+    data = data.reshape(-1, width)
+    outputs = {v.name for v in ctx.md.modelVariables if v.type == "Real" and v.causality == "output"}
+    bad = [n for j, (_, n) in enumerate(ctx.recs, start=1) if n in outputs and not np.all(np.isfinite(data[:, j]))]
     if bad:
-        return FAIL, f"non-finite values in {_listing(bad)}", RULE_RUN
-    if absent:
-        return FAIL, f"outputs missing from the result: {_listing(absent)}", RULE_RUN
-    return PASS, f"{_plural(len(result), 'sample')} to t = {result['time'][-1]:g} s, " \
-                 f"{_plural(len(outputs), 'Real output')} finite"
+        return FAIL, f"non-finite values in {_listing(bad)}: expected finite Real outputs", RULE_RUN
+    capped = f" (capped at {MAX_SHORT_RUN_STEPS} steps)" if ctx.capped else ""
+    text = (f"{len(data) - 1} steps of {ctx.plan.step:g} s to t = {data[-1, 0]:g} s{capped}, "
+            f"{_plural(len(outputs), 'Real output')} finite")
+    if ctx.reference is not None:
+        problem = _reference_problem(ctx, data)
+        if problem:
+            return FAIL, problem, RULE_REFERENCE
+        text += f"; within the band of {ctx.reference[0]} (cross-check rules)"
+    status, detail, rule = probe_outcome
+    if status == WARN:
+        return WARN, f"{detail}\n{text}", rule
+    return PASS, text
 
 
-#: (name, check, names of the checks it needs to have passed), in running order.
+#: (name, check, names of the checks it needs to have passed), in running order. The rows from
+#: load on are the probe's (one native process per FMU); the logger row sums up all its instances.
 CHECKS: tuple[tuple[str, Callable[[_Context], Outcome], tuple[str, ...]], ...] = (
     ("zip", _check_zip, ()),
     ("modelDescription", _check_model_description, ("zip",)),
@@ -533,18 +501,24 @@ CHECKS: tuple[tuple[str, Callable[[_Context], Outcome], tuple[str, ...]], ...] =
     ("units", _check_units, ("modelDescription",)),
     ("metadata", _check_metadata, ("modelDescription",)),
     ("binary", _check_binary, ("modelDescription",)),
-    ("lifecycle", _check_lifecycle, ("binary",)),
-    ("state", _check_state, ("lifecycle",)),
-    # Needs schema (a FAIL there: fmpy may not read the FMU right) and lifecycle, which drives
-    # the same calls: a FAIL there would just repeat.
-    ("short run", _check_short_run, ("schema", "lifecycle")),
+    ("load", _probe_row("load"), ("binary",)),
+    ("instantiate", _probe_row("instantiate"), ("load",)),
+    ("lifecycle", _probe_row("lifecycle"), ("instantiate",)),
+    ("reset", _probe_row("reset"), ("lifecycle",)),
+    ("state", _probe_row("state"), ("lifecycle",)),
+    # Runs even after a schema FAIL: the binary loaded and stepped, so the run tells something.
+    ("short run", _probe_row("short run"), ("lifecycle",)),
+    # Last of the probe's rows: an FMU that does not refuse these calls may crash on them.
+    ("wrong state", _probe_row("wrong state"), ("lifecycle",)),
+    ("logger", _check_logger, ("load",)),
 )
 
 
 #: The rule a check's unexpected exception is reported under.
 _RULES = {"zip": RULE_ZIP, "modelDescription": RULE_MD, "schema": RULE_SCHEMA, "units": RULE_UNIT_DEFINED,
-          "metadata": RULE_DESCRIPTION, "binary": RULE_BINARY, "lifecycle": RULE_CALLS, "state": RULE_STATE,
-          "short run": RULE_RUN}
+          "metadata": RULE_DESCRIPTION, "binary": RULE_BINARY, "load": RULE_LOAD, "instantiate": RULE_INSTANTIATE,
+          "lifecycle": RULE_CALLS, "reset": RULE_RESET, "state": RULE_STATE, "short run": RULE_RUN,
+          "wrong state": RULE_WRONG_STATE, "logger": RULE_LOGGER}
 
 # --------------------------------------------------------------------------- public API
 
@@ -576,11 +550,11 @@ def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0,
         The ``.fmu`` file. A missing or unreadable file is a FAIL of the zip
         check, not an exception.
     isolate : bool, optional
-        Run the battery in a child Python process (default). The FMU's binary is
-        loaded there, so a crash, a hang or a corrupted interpreter (pythonfmu's
-        exception path can corrupt a Python host) becomes a FAIL row here.
+        Kept for callers: the FMU's binary is always loaded in the native probe process (never
+        in this one), so a crash or a hang is a FAIL row naming the FMI call; the XML rows, which
+        load no binary, run here.
     timeout_s : float, optional
-        Time allowed to the child process.
+        Time allowed to one probe process (s).
     strict : bool, optional
         The project's policies (units, complete InitialUnknowns, descriptions) are FAILs, not WARNs.
 
@@ -590,55 +564,18 @@ def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0,
         One result per entry of :data:`CHECKS`, in order. A check whose
         prerequisite failed or was skipped is ``SKIP`` with the reason in its detail.
     """
-    if isolate:
-        return _run_isolated(Path(path), timeout_s, strict)
-    return run_battery(Path(path), strict=strict)
-
-
-def _run_isolated(path: Path, timeout_s: float, strict: bool) -> list[CheckResult]:
-    import subprocess
-    import sys
-
-    # The folder the child extracts into is made and removed here, so that a child that crashes
-    # or hangs leaves nothing behind.
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="cosim-check-", ignore_cleanup_errors=True) as workdir:
-        command = [sys.executable, "-m", "cosim.check", str(path), workdir, *(["--strict"] if strict else [])]
-        try:
-            proc = subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
-            out, code = proc.stdout, proc.returncode
-            why = f"the FMU crashed the checking process ({_exit_text(code)})"
-        except subprocess.TimeoutExpired as e:
-            out, code = (e.stdout.decode() if isinstance(e.stdout, bytes) else e.stdout) or "", None
-            why = f"the FMU hung: no answer within {timeout_s:g} s"
-    results = [CheckResult(**json.loads(line)) for line in out.splitlines() if line.startswith("{")]
-    if code == 0 and len(results) == len(CHECKS):
-        return results
-    names = [name for name, _, _ in CHECKS]
-    crashed = names[len(results)]
-    lost = max(0.0, time.perf_counter() - t0 - sum(r.time_s for r in results))
-    results.append(CheckResult(crashed, FAIL, why, RULE_CRASH, round(lost, 6)))
-    results += [CheckResult(n, SKIP, f"needs a passing {crashed} check") for n in names[len(results):]]
-    return results
-
-
-def _exit_text(code: int) -> str:
-    import signal
-
-    if code < 0:
-        try:
-            return f"signal {signal.Signals(-code).name}"
-        except ValueError:
-            return f"signal {-code}"
-    return f"exit status {code}"
+    del isolate  # the binary rows are isolated in the probe whatever it says
+    return run_battery(Path(path), strict=strict, timeout_s=timeout_s)
 
 
 def run_battery(path: Path, report: Callable[[CheckResult], None] | None = None,
-                workdir: str | Path | None = None, strict: bool = False) -> list[CheckResult]:
-    """The battery in this process; ``report`` is called with each result as it is known.
+                workdir: str | Path | None = None, strict: bool = False,
+                timeout_s: float = 300.0) -> list[CheckResult]:
+    """The battery: the XML rows in this process, the binary rows in the native probe; ``report`` is
+    called with each result as it is known.
 
     The FMU is extracted into ``workdir`` (left for its owner to remove), or into a temporary
-    folder removed at the end. ``strict`` as in :func:`run_checks`.
+    folder removed at the end. ``strict`` and ``timeout_s`` as in :func:`run_checks`.
     """
     results: list[CheckResult] = []
     # Check name -> the check whose failure stops everything that needs it.
@@ -646,7 +583,7 @@ def run_battery(path: Path, report: Callable[[CheckResult], None] | None = None,
     with contextlib.ExitStack() as stack:
         tmp = workdir if workdir is not None else stack.enter_context(
             tempfile.TemporaryDirectory(prefix="cosim-check-", ignore_cleanup_errors=True))
-        ctx = _Context(path=Path(path), workdir=Path(tmp), strict=strict)
+        ctx = _Context(path=Path(path), workdir=Path(tmp), strict=strict, timeout_s=timeout_s)
         for name, check, needs in CHECKS:
             root = next((blocked_by[n] for n in needs if n in blocked_by), None)
             if root is not None:

@@ -25,6 +25,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -142,15 +143,29 @@ def cache_dir() -> Path:
     return Path(base) / "ts-pdc-cosim"
 
 
-def _compile(cc: str, target: Path) -> None:
-    """Compile C_SOURCE into the shared library ``target`` (written atomically)."""
-    with tempfile.TemporaryDirectory(prefix="cosim_fastloop_") as tmp:
-        src = Path(tmp) / "fastloop.c"
-        src.write_text(C_SOURCE)
-        with atomic_path(target) as out:
-            # -ffp-contract=off: t = t0 + k*h rounded as Python rounds it (no fused multiply-add)
-            subprocess.run([cc, "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(out), str(src)],
-                           check=True, capture_output=True, text=True, timeout=120)
+def compiler() -> str | None:
+    """The C compiler of the native helpers: the path of ``$CC``, ``cc``, ``gcc`` or ``clang``, or None."""
+    return _compiler()
+
+
+def cached_build(cc: str, stem: str, source: str, suffix: str, flags: Sequence[str], libs: Sequence[str] = ()) -> Path:
+    """Compile the C ``source`` once per user: ``cache_dir()/<stem>-<hash><suffix>``, written atomically.
+
+    The hash covers the source, the compiler and the flags, so a changed source gets a new file.
+    ``flags`` come before the source on the command line, ``libs`` after it. Raises OSError or
+    subprocess.SubprocessError (``CalledProcessError.stderr``: the compiler's message) when it fails.
+    """
+    key = hashlib.sha256("\0".join([source, cc, *flags, *libs]).encode()).hexdigest()[:16]
+    target = cache_dir() / f"{stem}-{key}{suffix}"
+    if not target.is_file():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix=f"cosim_{stem}_") as tmp:
+            src = Path(tmp) / f"{stem}.c"
+            src.write_text(source)
+            with atomic_path(target) as out:
+                subprocess.run([cc, *flags, "-o", str(out), str(src), *libs],
+                               check=True, capture_output=True, text=True, timeout=120)
+    return target
 
 
 def library() -> ctypes.PyDLL | None:
@@ -162,12 +177,9 @@ def library() -> ctypes.PyDLL | None:
     if cc is None:
         _WHY_NOT = "no C compiler (cc, gcc, clang or $CC) to build the native stepping routine"
         return None
-    key = hashlib.sha256((C_SOURCE + "\0" + cc).encode()).hexdigest()[:16]
-    target = cache_dir() / f"fastloop-{key}.so"
     try:
-        if not target.is_file():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            _compile(cc, target)
+        # -ffp-contract=off: t = t0 + k*h rounded as Python rounds it (no fused multiply-add)
+        target = cached_build(cc, "fastloop", C_SOURCE, ".so", ["-O2", "-ffp-contract=off", "-shared", "-fPIC"])
         lib = ctypes.PyDLL(str(target))
     except (OSError, subprocess.SubprocessError) as e:
         detail = getattr(e, "stderr", None) or str(e)
