@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -131,6 +132,8 @@ class _Context:
     recs: list[tuple[int, str]] = field(default_factory=list)
     capped: bool = False
     reference: tuple[str, np.ndarray | None] | None = None
+    #: A row's time measured by the probe (s), used instead of the time of its check here.
+    row_time: dict[str, float] = field(default_factory=dict)
     _unzipped: dict[str, Path] = field(default_factory=dict)
 
     def unzipped(self, purpose: str) -> Path:
@@ -237,13 +240,43 @@ def _check_model_description(ctx: _Context) -> Outcome:
     return PASS, f"{md.modelName}: FMI 2.0 co-simulation, {_plural(len(md.modelVariables), 'variable')}"
 
 
+#: FMI 2.0 §2.2.9's grammar of a structured name, quoted names (``'a b'``) left out: a name matching it is
+#: legal, so fmpy's Earley parse of it (~7 ms a name: seconds for a few hundred) can be skipped.
+_IDENT = r"[A-Za-z_][A-Za-z0-9_]*(?:\[\d+(?:,\d+)*\])?"
+_PLAIN_NAME = re.compile(rf"(?:{_IDENT}(?:\.{_IDENT})*|der\({_IDENT}(?:\.{_IDENT})*(?:,\d+)?\))")
+
+
+def _validate(path: Path, md: ModelDescription) -> list[str]:
+    """fmpy.validation.validate_fmu's problems; when every name is plain (:data:`_PLAIN_NAME`), found
+    with fmpy's own steps minus its name parse, which could find nothing in them."""
+    if md.variableNamingConvention != "structured" or not all(_PLAIN_NAME.fullmatch(v.name)
+                                                              for v in md.modelVariables):
+        return validate_fmu(str(path))
+    import zipfile
+
+    from fmpy import read_model_description
+    from fmpy.model_description import ValidationError
+
+    with zipfile.ZipFile(path) as zf:
+        problems = [f'The file path "{f.orig_filename}" contains a backslash.' for f in zf.filelist
+                    if "\\" in f.orig_filename]
+    try:
+        read_model_description(str(path), validate=True, validate_variable_names=False,
+                               validate_model_structure=True)
+    except ValidationError as e:
+        problems = e.problems
+    except Exception as e:  # broad as in validate_fmu: any reading error is a problem found
+        problems = [str(e)]
+    return problems
+
+
 def _check_schema(ctx: _Context) -> Outcome:
     """fmpy's validation: XML schema, variable names, start values, ModelStructure.
 
     An incomplete InitialUnknowns list alone is the project's policy (WARN, FAIL with strict);
     anything else fmpy finds is a FAIL.
     """
-    problems = validate_fmu(str(ctx.path))
+    problems = _validate(ctx.path, ctx.md)
     if not problems:
         return PASS, "fmpy.validation: no problems"
     policy = [p for p in problems if "InitialUnknowns" in p]
@@ -420,6 +453,10 @@ def _probe_row(name: str) -> Callable[[_Context], Outcome]:
         if rec is None:
             return SKIP, "not run: the probe stopped before it"
         status, detail, rule = rec["status"], _said(rec["detail"]), _PROBE_RULES.get(rec["rule"], RULE_CALLS)
+        if name == "load":  # the probe's path to the extracted binary: the member's name says it shorter
+            detail = detail.replace(f"{ctx.unzipped('probe')}{os.sep}", "")
+        else:  # the row's own time in the probe; the load row's includes starting the probe
+            ctx.row_time[name] = rec["time_s"]
         if name == "short run" and status in USABLE:
             return _judge_short_run(ctx, (status, detail, rule))
         return (status, detail, rule) if status in (FAIL, WARN, INFO) else (status, detail)
@@ -537,7 +574,8 @@ def _run_one(name: str, check: Callable[[_Context], Outcome], ctx: _Context) -> 
         # fmpy chdirs into binaries/<platform> to load a library and, if loading raises,
         # stays there: relative paths of the next FMU would then point elsewhere.
         os.chdir(cwd)
-    return CheckResult(name, status, detail, rule[0] if rule else "", round(time.perf_counter() - t0, 6))
+    elapsed = time.perf_counter() - t0 + ctx.row_time.pop(name, 0.0)
+    return CheckResult(name, status, detail, rule[0] if rule else "", round(elapsed, 6))
 
 
 def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0,

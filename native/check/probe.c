@@ -11,7 +11,8 @@
  * The output is JSON lines on stdout:
  *   {"call": "fmi2DoStep(t=0, h=0.01)"}     before every FMI call, flushed before the call is made,
  *                                           so a parent whose probe died knows the call it died in;
- *   {"row": NAME, "status": S, "detail": D, "rule": R}   one per row run (R a key the parent maps);
+ *   {"row": NAME, "status": S, "rule": R, "time_s": T, "detail": D}   one per row run (R a key the
+ *                                           parent maps, T the row's wall time in s);
  *   {"log": N, "bad_env": K, "first_bad": D}             the logger's tally after every row;
  *   {"fatal": CALL}                                      an fmi2Fatal: nothing more is called here.
  * Linked with libc and libdl only (no libm): an FMU that needs libm without declaring it fails to
@@ -22,6 +23,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "fmi2FunctionTypes.h"
 
@@ -532,6 +534,13 @@ static void row_wrong_state(Row *r)
         set(r, PASS, "", "fmi2DoStep before initialization and after fmi2Terminate: both refused with fmi2Error");
 }
 
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
 int main(int argc, char **argv)
 {
     if (argc != 2 || !read_plan(argv[1])) {
@@ -540,6 +549,7 @@ int main(int argc, char **argv)
     }
     for (int i = 0; i < n_rows && !g_fatal; i++) {
         Row r = {rows[i], -1, "", ""};
+        double t0 = now();
         if (!strcmp(rows[i], "load")) {
             row_load(&r);
         } else if (!g_lib) { /* the rows after a crash, in a new probe: loaded again, not reported */
@@ -557,7 +567,8 @@ int main(int argc, char **argv)
         if (r.status < 0) set(&r, FAIL, "plan", "unknown row %s", rows[i]);
         printf("{\"row\": ");
         json_str(stdout, r.name);
-        printf(", \"status\": \"%s\", \"rule\": \"%s\", \"detail\": ", STATUS[r.status], r.rule);
+        printf(", \"status\": \"%s\", \"rule\": \"%s\", \"time_s\": %.6f, \"detail\": ", STATUS[r.status],
+               r.rule, now() - t0);
         json_str(stdout, r.detail);
         printf("}\n{\"log\": %ld, \"bad_env\": %ld, \"first_bad\": ", g_log_n, g_bad_env);
         json_str(stdout, g_first_bad);
