@@ -37,6 +37,9 @@ from cosim.check.battery import (
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECK_NAMES = [name for name, _, _ in CHECKS]
+#: The rows of a sound pythonfmu FMU that are not PASS: it needs the host's libpython (a note on the
+#: binary and load rows), and pythonfmu does not refuse fmi2DoStep before initialization (a WARN).
+PYTHONFMU = {"binary": INFO, "load": INFO, "wrong state": WARN}
 
 # Module names are unique to this file: pythonfmu imports the slave script by name
 # into the host interpreter, so a clash with another test's slave would mix them up.
@@ -272,12 +275,13 @@ def good_results(built) -> list[CheckResult]:
 def test_complete_fmu_passes_every_check(good_results):
     assert [r.name for r in good_results] == CHECK_NAMES
     # A pythonfmu FMU needs the host's libpython: a note on the binary row, nothing wrong.
-    assert statuses(good_results) == {**{n: PASS for n in CHECK_NAMES}, "binary": INFO}, \
+    assert statuses(good_results) == {**{n: PASS for n in CHECK_NAMES}, **PYTHONFMU}, \
         format_table("good.fmu", good_results)
     binary = next(r for r in good_results if r.name == "binary")
     assert 'needsExecutionTool="true"' in binary.detail and "libpython" in binary.detail
     assert binary.rule.startswith("FMI 2.0 §")
     assert all(r.rule == "" for r in good_results if r.status == PASS)
+    assert "returned fmi2OK: expected fmi2Error" in detail(good_results, "wrong state")
     assert all(r.time_s > 0 for r in good_results)
 
 
@@ -285,8 +289,8 @@ def test_complete_fmu_details_say_what_was_checked(good_results):
     assert detail(good_results, "binary").startswith(f"binaries/{fmpy.platform}/ChkProbe{fmpy.sharedLibraryExtension};")
     assert "serialize" in detail(good_results, "state")
     assert "units m" in detail(good_results, "units")
-    # DefaultExperiment stopTime 1 s, capped at 0.1 s.
-    assert "t = 0.1 s" in detail(good_results, "short run")
+    # The whole DefaultExperiment: stopTime 1 s, stepSize 0.01 s.
+    assert detail(good_results, "short run").startswith("100 steps of 0.01 s to t = 1 s")
 
 
 def test_check_results_are_frozen(good_results):
@@ -300,7 +304,7 @@ def test_cmd_check_returns_0_and_prints_table(built, capsys):
     for name in CHECK_NAMES:
         assert f"{name} " in out
     assert "FAIL" not in out
-    assert "OK: 8 passed, 1 info, 0 warnings, 0 failed, 0 skipped" in out
+    assert "OK: 11 passed, 2 info, 1 warning, 0 failed, 0 skipped" in out
 
 
 # --------------------------------------------------------------------------- FMUs that fail a check
@@ -321,7 +325,7 @@ def no_units(built, tmp_path_factory) -> Path:
 
 def test_an_fmu_without_units_warns_and_passes(no_units, capsys):
     results = run_checks(no_units)
-    assert statuses(results) == {**{n: PASS for n in CHECK_NAMES}, "binary": INFO, "units": WARN}
+    assert statuses(results) == {**{n: PASS for n in CHECK_NAMES}, **PYTHONFMU, "units": WARN}
     units = next(r for r in results if r.name == "units")
     assert units.detail == "no unit on 3 Real variables: u, gain, x"
     assert units.rule.startswith("project policy")
@@ -331,7 +335,7 @@ def test_an_fmu_without_units_warns_and_passes(no_units, capsys):
 
 def test_an_fmu_without_units_fails_under_strict(no_units, capsys):
     results = run_checks(no_units, strict=True)
-    assert statuses(results) == {**{n: PASS for n in CHECK_NAMES}, "binary": INFO, "units": FAIL}
+    assert statuses(results) == {**{n: PASS for n in CHECK_NAMES}, **PYTHONFMU, "units": FAIL}
     assert cmd_check(Namespace(fmus=[str(no_units)], quiet=True, strict=True)) == 1
     out = capsys.readouterr().out
     assert "units            | FAIL   | no unit on 3 Real variables: u, gain, x" in out
@@ -350,8 +354,8 @@ def test_plain_pythonfmu_fmu_warns_on_the_project_policies(built):
     assert s["short run"] == PASS
     strict = statuses(run_checks(built["plain"], strict=True))
     assert [strict[n] for n in ("schema", "units", "metadata")] == [FAIL] * 3
-    # A FAIL in schema stops the short run, as before.
-    assert strict["short run"] == SKIP
+    # A FAIL in schema does not stop the short run: the binary loads, so it is run.
+    assert strict["short run"] == PASS
 
 
 def test_every_fail_names_its_rule(built):
@@ -378,13 +382,17 @@ def test_state_round_trip_catches_state_outside_the_variables(built):
     s = statuses(results)
     assert s["lifecycle"] == PASS
     assert s["state"] == FAIL
-    assert detail(results, "state").startswith("after set state: y:")
+    # Saved after 2 steps (y = 2), the continuing run's next y is 3; the restored FMU's hidden count is at 7.
+    assert detail(results, "state") == "after fmi2SetFMUstate, y at t = 0.3: expected 3.0, got 8.0 (the " \
+                                       "continuing run's value)"
 
 
 def test_serialized_round_trip_is_checked_too(built):
     results = run_checks(built["bad_serialize"])
     assert statuses(results)["lifecycle"] == PASS
-    assert detail(results, "state") == "after (de)serialize: y: expected 7.0, got 4.0"
+    # Get/set passes; the deserialized state has y = -1, so the first step gives 0 instead of 3.
+    assert detail(results, "state") == "after fmi2DeSerializeFMUstate and fmi2SetFMUstate, y at t = 0.3: " \
+                                       "expected 3.0, got 0.0 (the continuing run's value)"
 
 
 def test_state_check_skipped_without_capability(built, tmp_path):
@@ -403,7 +411,10 @@ def test_crashing_slave_gives_a_table_not_an_exception(built, capsys):
     s = statuses(results)
     assert s["lifecycle"] == FAIL
     # The failed call, and the slave's own exception as pythonfmu logged it.
-    assert detail(results, "lifecycle").startswith("fmi2DoStep failed with status 4 (fatal); FMU Fatal:")
+    # No DefaultExperiment: 10 s in 100 steps, as the MA checker does.
+    assert detail(results, "lifecycle").startswith("fmi2DoStep(currentCommunicationPoint=0.0, "
+                                                   "communicationStepSize=0.1) returned fmi2Fatal: expected fmi2OK; "
+                                                   "FMU said:")
     assert "chk probe exploded" in detail(results, "lifecycle")
     assert s["state"] == SKIP and s["short run"] == SKIP
     assert cmd_check(Namespace(fmus=[str(built["crash"])], quiet=False)) == 1
@@ -417,7 +428,7 @@ def test_missing_binary_fails_and_skips_what_needs_it(built, tmp_path):
     s = statuses(results)
     assert s["binary"] == FAIL
     assert "binaries for win64" in detail(results, "binary")
-    for name in ("lifecycle", "state", "short run"):
+    for name in CHECK_NAMES[CHECK_NAMES.index("load"):]:
         assert s[name] == SKIP
         assert detail(results, name) == "needs a passing binary check"
     assert s["schema"] == PASS and s["units"] == PASS
@@ -432,9 +443,9 @@ def test_unloadable_binary_fails_lifecycle_and_keeps_cwd(tmp_path):
     results = run_checks(path)
     s = statuses(results)
     assert [s[n] for n in ("zip", "modelDescription", "schema", "units", "binary")] == [PASS] * 5
-    assert s["lifecycle"] == FAIL
-    assert "Failed to load shared library" in detail(results, "lifecycle")
-    assert s["state"] == SKIP and s["short run"] == SKIP
+    assert s["load"] == FAIL
+    assert detail(results, "load").startswith(f"dlopen(RTLD_NOW) failed: binaries/{fmpy.platform}/m.so: ")
+    assert all(s[n] == SKIP for n in CHECK_NAMES[CHECK_NAMES.index("load") + 1:])
     # fmpy leaves the process in binaries/<platform> when loading fails; the battery must not.
     assert os.getcwd() == cwd
 
@@ -543,7 +554,7 @@ def test_cmd_check_mixed_fmus_returns_1(built, tmp_path, capsys):
     assert cmd_check(Namespace(fmus=[str(built["good"]), str(bad)], quiet=False)) == 1
     out = capsys.readouterr().out
     assert out.count("== ") == 2
-    assert "OK: 8 passed, 1 info" in out and "FAIL: 0 passed, 0 info, 0 warnings, 1 failed, 8 skipped" in out
+    assert "OK: 11 passed, 2 info" in out and "FAIL: 0 passed, 0 info, 0 warnings, 1 failed, 13 skipped" in out
 
 
 def _cosim(*args: str) -> subprocess.CompletedProcess:
@@ -581,9 +592,12 @@ def test_an_fmu_that_crashes_the_process_is_a_fail_row(built):
     results = run_checks(built["segfault"])
     assert [r.name for r in results] == CHECK_NAMES
     lifecycle = next(r for r in results if r.name == "lifecycle")
-    assert lifecycle.status == FAIL and "crashed the checking process" in lifecycle.detail
-    assert "SIGSEGV" in lifecycle.detail
-    assert all(r.status == SKIP for r in results[CHECK_NAMES.index("lifecycle") + 1:])
+    # The probe announced the call before making it: the row names it and the signal.
+    assert lifecycle.status == FAIL
+    assert lifecycle.detail == ("crashed in fmi2DoStep(currentCommunicationPoint=0.0, communicationStepSize=0.1) "
+                                "with SIGSEGV: expected it to return a status")
+    assert lifecycle.rule.startswith("FMI 2.0 §2.1.3")
+    assert all(r.status == SKIP for r in results[CHECK_NAMES.index("lifecycle") + 1:-1])
 
 
 # --------------------------------------------------------------------------- output for machines, --jobs

@@ -300,9 +300,9 @@ static int differs(const VarList *v, const double *a, const double *b, long n_st
         for (size_t j = 0; j < v->n; j++) {
             size_t i = k * v->n + j;
             if (memcmp(&a[i], &b[i], sizeof(double)) != 0) {
-                char b1[40], b2[40], b3[40];
-                snprintf(out, size, "%s at t = %s: expected %s, got %s", v->name[j],
-                         num(t_start + (double)(k0 + k + 1) * h_step, b3), num(a[i], b1), num(b[i], b2));
+                char b1[40], b2[40];
+                snprintf(out, size, "%s at t = %.6g: expected %s, got %s", v->name[j],
+                         t_start + (double)(k0 + k + 1) * h_step, num(a[i], b1), num(b[i], b2));
                 return 1;
             }
         }
