@@ -3,7 +3,8 @@ fixtures), ArmPlantC, TSPDCControllerC (the shared C layer) and ArmLoop (the C p
 
 One command line checks all five (``--jobs 2``) and writes JSON and JUnit XML, so the machine
 outputs are also tested on real FMUs; the state row of ArmLoop is SKIP (the container cannot get
-or set its state), every other row PASS, or INFO for the pythonfmu binaries that need libpython.
+or set its state), every other row PASS, or INFO for the pythonfmu binaries that need libpython (binary
+and load rows), and WARN on their wrong-state row (pythonfmu does not refuse fmi2DoStep before initialization).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from xml.etree import ElementTree
 
 import pytest
 
-from cosim.check.battery import CHECKS, INFO, PASS, SKIP
+from cosim.check.battery import CHECKS, INFO, PASS, SKIP, WARN
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECK_NAMES = [name for name, _, _ in CHECKS]
@@ -46,7 +47,10 @@ def test_our_fmus_pass_strict(ours, tmp_path):
     assert [(d["fmu"], d["check"]) for d in records] == [(str(f), n) for f in ours for n in CHECK_NAMES]
     got = {(Path(d["fmu"]).stem, d["check"]): d["status"] for d in records}
     expected = {(f.stem, n): PASS for f in ours for n in CHECK_NAMES}
-    expected[("ArmPlant", "binary")] = expected[("TSPDCController", "binary")] = INFO  # need libpython
+    for python_fmu in ("ArmPlant", "TSPDCController"):
+        expected[(python_fmu, "binary")] = expected[(python_fmu, "load")] = INFO  # loaded with libpython
+        # pythonfmu's fmi2DoStep before initialization returns fmi2Discard, not fmi2Error: legal, a WARN
+        expected[(python_fmu, "wrong state")] = WARN
     expected[("ArmLoop", "state")] = SKIP
     assert got == expected, [d for d in records if d["status"] != expected[(Path(d["fmu"]).stem, d["check"])]]
     root = ElementTree.parse(junit).getroot()
