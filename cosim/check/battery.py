@@ -131,7 +131,7 @@ class _Context:
     #: and the FMU's reference result (``(where, table or None)``) if it ships one.
     recs: list[tuple[int, str]] = field(default_factory=list)
     capped: bool = False
-    reference: tuple[str, np.ndarray | None] | None = None
+    reference: tuple[str, dict[str, np.ndarray] | None] | None = None
     #: A row's time measured by the probe (s), used instead of the time of its check here.
     row_time: dict[str, float] = field(default_factory=dict)
     _unzipped: dict[str, Path] = field(default_factory=dict)
@@ -370,15 +370,18 @@ def _find_table(ctx: _Context, suffix: str) -> tuple[str, Path] | None:
     return (beside.name, beside) if beside.is_file() else None
 
 
-def _read_table(path: Path) -> np.ndarray | None:
-    """A cross-check CSV (a header of names, time first) as a structured array, or None if unreadable."""
-    from fmpy.util import read_csv
-
+def _read_table(path: Path) -> dict[str, np.ndarray] | None:
+    """A cross-check CSV (a header of names, time first; numbers only) as name -> column, or None if
+    unreadable. numpy's C reader: fmpy's read_csv takes ~70 ms for 10 000 rows."""
     try:
-        table = read_csv(str(path))
-    except Exception:  # broad on purpose: a third party's file; an unreadable one is reported, not raised
+        with open(path, encoding="utf-8") as f:
+            names = [n.strip().strip('"') for n in f.readline().split(",")]
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError, UnicodeDecodeError):  # a third party's file: unreadable is reported, not raised
         return None
-    return table if table.dtype.names and len(table) >= 2 else None
+    if data.shape[0] < 2 or data.shape[1] != len(names):
+        return None
+    return {name: data[:, j] for j, name in enumerate(names)}
 
 
 def _plan(ctx: _Context) -> probe.Plan:
@@ -399,22 +402,24 @@ def _plan(ctx: _Context) -> probe.Plan:
         table = _read_table(found[1])
         ctx.reference = (found[0], table)
         if table is not None:
-            recs += [(by_name[n].valueReference, n) for n in table.dtype.names[1:]
+            recs += [(by_name[n].valueReference, n) for n in list(table)[1:]
                      if n in by_name and (by_name[n].valueReference, n) not in recs]
-    inputs, rows = [], []
+    inputs, rows = [], np.empty((0, 1))
     found = _find_table(ctx, "_in.csv")
     table = _read_table(found[1]) if found is not None else None
     if table is not None:
-        columns = [n for n in table.dtype.names[1:] if n in by_name and by_name[n].causality == "input"]
+        columns = [n for n in list(table)[1:] if n in by_name and by_name[n].causality == "input"]
         inputs = [(by_name[n].valueReference, n) for n in columns]
-        rows = np.column_stack([table[table.dtype.names[0]]] + [table[n] for n in columns]).astype(float)
+        rows = np.column_stack([next(iter(table.values()))] + [table[n] for n in columns])
+        # The rows the run reaches and one more (to interpolate to its end); the rest are not needed.
+        rows = rows[:int(np.searchsorted(rows[:, 0], start + n_steps * step, side="right")) + 1]
     ctx.recs = recs
     binary = folder / archive.binary_member(ctx.inspection.model_identifier)
     return probe.Plan(library=binary, resource_uri=(folder / "resources").as_uri(), guid=md.guid, start=start,
                       step=step, n_steps=n_steps, can_get=bool(cs.canGetAndSetFMUstate),
                       can_serialize=bool(cs.canSerializeFMUstate), result=ctx.workdir / "short_run.f64",
                       outs=outs, recs=recs, needs_python=bool(cs.needsExecutionTool), inputs=inputs,
-                      table=rows if inputs else ())
+                      table=rows if inputs else None, table_path=ctx.workdir / "inputs.f64")
 
 
 def _probe(ctx: _Context) -> probe.ProbeRun:
@@ -484,14 +489,14 @@ def _reference_problem(ctx: _Context, data: np.ndarray) -> str | None:
     if ref is None:
         return f"{label}: not a readable CSV with a time column and two rows: expected a cross-check reference"
     t = data[:, 0]
-    t_ref = np.asarray(ref[ref.dtype.names[0]], dtype=float)
+    t_ref = next(iter(ref.values()))
     t_stop = min(t[-1], t_ref[-1])
     if t_stop <= t[0]:
         return None
     for j, (_, name) in enumerate(ctx.recs, start=1):
-        if name not in ref.dtype.names:
+        if name not in ref or name == next(iter(ref)):
             continue
-        y, y_ref = data[:, j], np.asarray(ref[name], dtype=float)
+        y, y_ref = data[:, j], ref[name]
         _, y_min, y_max, out = validate_signal(t=t, y=y, t_ref=t_ref, y_ref=y_ref, t_start=t[0], t_stop=t_stop)
         if np.sum(out) / len(out) > REFERENCE_OUTLIERS:
             band = np.linspace(t[0], t_stop, len(y_min))

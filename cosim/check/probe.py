@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import fmpy
+import numpy as np
 
 import native
 from cosim.master.fastloop import cached_build, compiler
@@ -77,7 +78,7 @@ class Plan:
 
     Times in s; ``outs``/``recs``/``inputs`` are ``(valueReference, name)`` pairs: the Real values
     compared between runs, the ones recorded by the short run, the Real inputs of ``table``
-    (shape (n, 1 + len(inputs)): time, then one column per input).
+    (shape (n, 1 + len(inputs)): time, then one column per input; handed over in ``table_path``).
     """
 
     library: Path
@@ -93,7 +94,8 @@ class Plan:
     recs: Sequence[tuple[int, str]]
     needs_python: bool = False
     inputs: Sequence[tuple[int, str]] = ()
-    table: Sequence[Sequence[float]] = ()
+    table: np.ndarray | None = None
+    table_path: Path | None = None
     name: str = "cosim_check"
 
     def text(self, rows: Sequence[str]) -> str:
@@ -105,7 +107,10 @@ class Plan:
             lines.append(f"libpython\t{lib}")
         lines += [f"out\t{vr}\t{n}" for vr, n in self.outs] + [f"rec\t{vr}\t{n}" for vr, n in self.recs]
         lines += [f"inp\t{vr}\t{n}" for vr, n in self.inputs]
-        lines += ["in\t" + " ".join(repr(float(x)) for x in row) for row in self.table]
+        if self.inputs and self.table is not None and self.table_path is not None:
+            # Binary float64, row by row: exact, and no text to format for a long table.
+            np.ascontiguousarray(self.table, dtype="<f8").tofile(self.table_path)
+            lines.append(f"intable\t{len(self.table)}\t{self.table_path}")
         lines += [f"row\t{r}" for r in rows]
         return "\n".join(lines) + "\n"
 

@@ -6,7 +6,8 @@
  *
  * PLAN is a text file written by cosim/check/battery.py, one "key<TAB>value..." a line:
  *   lib PATH | libpython PATH | uri URI | guid GUID | name NAME | start T | step H | nsteps N |
- *   get 0/1 | ser 0/1 | result PATH | out VR NAME | rec VR NAME | inp VR NAME | in T V1 V2 ... |
+ *   get 0/1 | ser 0/1 | result PATH | out VR NAME | rec VR NAME | inp VR NAME (the inputs, before:) |
+ *   intable N PATH (N rows of time and the inputs, float64) |
  *   row NAME (the rows to run, in order: load instantiate lifecycle reset state short-run wrong-state)
  * The output is JSON lines on stdout:
  *   {"call": "fmi2DoStep(t=0, h=0.01)"}     before every FMI call, flushed before the call is made,
@@ -83,12 +84,13 @@ static int read_plan(const char *path)
         else if (!strcmp(key, "out")) add_var(&outs, v);
         else if (!strcmp(key, "rec")) add_var(&recs, v);
         else if (!strcmp(key, "inp")) add_var(&inps, v);
-        else if (!strcmp(key, "in")) {
-            size_t w = 1 + inps.n;
-            in_table = realloc(in_table, (n_in_rows + 1) * w * sizeof(double));
-            char *p = v;
-            for (size_t j = 0; j < w; j++) in_table[n_in_rows * w + j] = strtod(p, &p);
-            n_in_rows++;
+        else if (!strcmp(key, "intable")) { /* N<TAB>PATH: N rows of 1 + inputs float64, row by row */
+            char *path_part = strchr(v, '\t');
+            size_t n = strtoul(v, NULL, 10), w = 1 + inps.n;
+            FILE *t = path_part ? fopen(path_part + 1, "rb") : NULL;
+            in_table = malloc((n ? n : 1) * w * sizeof(double));
+            n_in_rows = t ? fread(in_table, w * sizeof(double), n, t) : 0;
+            if (t) fclose(t);
         } else if (!strcmp(key, "row") && n_rows < 16) rows[n_rows++] = strdup(v);
     }
     fclose(f);
