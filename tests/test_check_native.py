@@ -53,6 +53,7 @@ BINARIES = {
     "tiny_nullenv": (("NULL_ENV_LOGGER",), False),
     "tiny_crashdeser": (("CRASH_IN_DESERIALIZE",), False),
     "tiny_crashreset": (("CRASH_IN_RESET",), False),
+    "tiny_hangreset": (("HANG_IN_RESET",), False),
     "tiny_badstate": (("BROKEN_SET_STATE",), False),
     "tiny_norefuse": (("NO_REFUSE",), False),
 }
@@ -205,6 +206,23 @@ def test_crash_in_reset(tiny):
     results = run_checks(tiny["tiny_crashreset"])
     assert statuses(results) == all_pass(reset=FAIL)
     assert row(results, "reset").detail.startswith("crashed in fmi2Reset() with SIGSEGV")
+
+
+def test_a_hang_is_a_fail_naming_the_call(tiny):
+    results = run_checks(tiny["tiny_hangreset"], timeout_s=1.0)
+    assert statuses(results) == all_pass(reset=FAIL)
+    assert row(results, "reset").detail == "hung in fmi2Reset(): no answer within 1 s: expected it to return a status"
+
+
+def test_without_a_c_compiler_the_binary_rows_say_why(tiny, monkeypatch):
+    def no_compiler():
+        raise probe.ProbeError("no C compiler (cc, gcc, clang or $CC) to build the native probe")
+
+    monkeypatch.setattr(probe, "executable", no_compiler)
+    results = run_checks(tiny["tiny"])
+    assert statuses(results) == {**{n: PASS for n in CHECK_NAMES[:6]}, "load": FAIL,
+                                 **{n: SKIP for n in CHECK_NAMES[7:]}}
+    assert row(results, "load").detail == "ProbeError: no C compiler (cc, gcc, clang or $CC) to build the native probe"
 
 
 def test_broken_state_restore_fails_with_the_values(tiny):

@@ -195,7 +195,7 @@ def run(plan: Plan, rows: Sequence[str], plan_path: Path, timeout_s: float) -> P
             if not rest:
                 break
             last = json.loads(call)["call"] if call else "loading the binary (no FMI call yet)"
-            how = f"without an answer within {timeout_s:g} s" if hung else _how(code)
+            how = f"no answer within {timeout_s:g} s" if hung else _how(code)
             out.crashed[rest[0]] = (last, how)
             if rest[0] in GATES:
                 break

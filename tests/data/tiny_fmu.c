@@ -7,6 +7,7 @@
  *   USE_LIBM            y = acos(cos(x)) (= x for 0 <= x <= pi): needs libm, to be linked with -lm or not
  *   NULL_ENV_LOGGER     the logger gets NULL instead of the componentEnvironment given to fmi2Instantiate
  *   CRASH_IN_DESERIALIZE, CRASH_IN_RESET   a NULL dereference in that function
+ *   HANG_IN_RESET       fmi2Reset never returns
  *   BROKEN_SET_STATE    fmi2SetFMUstate restores x + 1 instead of x
  *   NO_REFUSE           fmi2DoStep outside the stepping state returns fmi2OK instead of fmi2Error
  */
@@ -110,6 +111,10 @@ fmi2Status fmi2Reset(fmi2Component c)
 {
 #ifdef CRASH_IN_RESET
     crash();
+#endif
+#ifdef HANG_IN_RESET
+    for (volatile int forever = 1; forever;) {
+    }
 #endif
     Inst *m = c;
     m->x = m->u = m->y = 0.0;
