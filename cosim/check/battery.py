@@ -531,7 +531,7 @@ def _judge_short_run(ctx: _Context, probe_outcome: tuple[str, str, str]) -> Outc
     status, detail, rule = probe_outcome
     if status == WARN:
         return WARN, f"{detail}\n{text}", rule
-    return PASS, text
+    return PASS, f"{text}; {detail}" if detail else text
 
 
 #: (name, check, names of the checks it needs to have passed), in running order. The rows from

@@ -212,6 +212,10 @@ static int judge(Row *r, fmi2Status st)
         g_last_msg[0] = 0;
         return 1;
     }
+    if (st == fmi2Discard) { /* legal (FMI 2.0 §4.2.3: the step not completed), but this row cannot go on */
+        set(r, WARN, "status_warning", "%s returned fmi2Discard (the rest of the row not run)%s", g_call, extra);
+        return 0;
+    }
     set(r, FAIL, "calls", "%s returned %s: expected fmi2OK%s", g_call, status_name(st), extra);
     if (st == fmi2Fatal) g_fatal = 1;
     return 0;
@@ -481,9 +485,20 @@ static void row_short_run(Row *r)
             double t = t_start + (double)k * h_step;
             double *row = res + (k + 1) * w;
             if (k > 0 && !set_inputs(r, c, t)) break;
-            if (!CALL(r, DoStep(c, t, h_step, fmi2True), "fmi2DoStep(currentCommunicationPoint=%s, "
-                      "communicationStepSize=%s)", num(t, b1), num(h_step, b2)))
-                break;
+            g_last_msg[0] = 0;
+            announce("fmi2DoStep(currentCommunicationPoint=%s, communicationStepSize=%s)", num(t, b1), num(h_step, b2));
+            fmi2Status st = DoStep(c, t, h_step, fmi2True);
+            if (st == fmi2Discard) { /* the FMU may end the simulation so (FMI 2.0 §4.2.3) */
+                fmi2Boolean terminated = fmi2False;
+                if (CALL(r, GetBooleanStatus(c, fmi2Terminated, &terminated), "fmi2GetBooleanStatus(fmi2Terminated)")
+                    && terminated) {
+                    set(r, PASS, "", "ended by the FMU at t = %s s (fmi2DoStep returned fmi2Discard, "
+                        "fmi2Terminated true)", b1);
+                    CALL(r, Terminate(c), "fmi2Terminate()");
+                    break;
+                }
+            }
+            if (!judge(r, st)) break;
             if (recs.n && !CALL(r, GetReal(c, recs.vr, recs.n, row + 1), "fmi2GetReal(nvr=%zu)", recs.n)) break;
             row[0] = t_start + (double)(k + 1) * h_step;
             done = k + 1;
@@ -499,8 +514,7 @@ static void row_short_run(Row *r)
         }
     }
     free(res);
-    char b[40];
-    set(r, PASS, "", "%ld steps of %s s", n_short, num(h_step, b));
+    set(r, PASS, "", ""); /* the parent describes the result it reads */
 }
 
 /* A call the calling sequence forbids: refused with fmi2Error (or fmi2Fatal) is right, anything else a WARN. */
