@@ -253,10 +253,11 @@ static void free_instance(fmi2Component c)
 static int set_inputs(Row *r, fmi2Component c, double t)
 {
     if (!inps.n || !n_in_rows) return 1;
+    static double *v;
     size_t w = 1 + inps.n, k = 0;
-    double v[256];
+    if (!v) v = malloc(inps.n * sizeof(double));
     while (k + 1 < n_in_rows && in_table[(k + 1) * w] <= t) k++;
-    for (size_t j = 0; j < inps.n && j < 256; j++) {
+    for (size_t j = 0; j < inps.n; j++) {
         double t0 = in_table[k * w], y0 = in_table[k * w + 1 + j];
         if (k + 1 < n_in_rows && t > t0) {
             double t1 = in_table[(k + 1) * w], y1 = in_table[(k + 1) * w + 1 + j];
