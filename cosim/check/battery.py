@@ -744,10 +744,10 @@ def junit_xml(checked: Sequence[tuple[str | Path, Sequence[CheckResult]]]) -> by
 
 
 def check_many(paths: Sequence[str | Path], jobs: int = 1, strict: bool = False):
-    """Check FMUs in ``jobs`` parallel child processes; yields ``(path, results)`` in the order given.
+    """Check FMUs ``jobs`` at a time; yields ``(path, results)`` in the order given.
 
-    Each FMU already gets its own child process (:func:`run_checks`); ``jobs`` threads only wait
-    on them, so N checks run at once in N worker processes.
+    Each FMU's binary rows run in its own native probe process (:func:`run_checks`); ``jobs``
+    threads make the XML rows (short) and wait on the probes, so N probes run at once.
     """
     from concurrent.futures import ThreadPoolExecutor
 
