@@ -307,3 +307,16 @@ def test_reference_beside_the_fmu_with_its_inputs(tiny, tmp_path):
     assert short.status == PASS and "within the band of tiny_ref.csv" in short.detail, short
     (folder / "tiny_in.csv").unlink()  # the same reference without the inputs: out of the band
     assert row(run_checks(fmu), "short run").status == FAIL
+
+
+def test_the_cli_without_a_c_compiler_is_one_error_line(tiny, monkeypatch, capsys):
+    from cosim.cli.main import main
+
+    def no_compiler():
+        raise probe.ProbeError("no C compiler (cc, gcc, clang or $CC) to build the native probe")
+
+    monkeypatch.setattr(probe, "executable", no_compiler)
+    assert main(["check", str(tiny["tiny"])]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: cosim check loads FMUs in a native probe")
+    assert "install gcc" in err[0]

@@ -127,9 +127,15 @@ def _document(fmus: list, plant, controller, cross_check: str | None) -> None:
 def cmd_check(args) -> int:
     """The compliance battery (fmpy is imported here: only ``check`` needs it at once)."""
     from cosim.check.battery import cmd_check as check
+    from cosim.check.probe import ProbeError, executable
 
     if args.junit:
         validate.writable_file("--junit", args.junit)
+    try:
+        executable()  # built once here, so a missing compiler is one error and not a FAIL on every FMU
+    except ProbeError as e:
+        raise CLIError(f"cosim check loads FMUs in a native probe and cannot build it: {e}; "
+                       "install gcc (Debian: apt-get install gcc) or set CC") from None
     return check(args)
 
 
