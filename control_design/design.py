@@ -16,6 +16,7 @@ import numpy as np
 from atomicio.files import atomic_write_text
 from control_design.conditions import DesignOptions
 from control_design.errors import DesignError
+from control_design.sampled import SampledCertificate, certificate_from_dict
 from control_design.tsmodel import Region, TSModel, build_ts_model
 from control_design.verify import Verification, verify_design
 from plant_fmu.model import ArmParams
@@ -40,6 +41,8 @@ class Design:
     solve_time_s: float
     verification: Verification
     notes: tuple[str, ...] = ()
+    #: the certificate of the sampled loop at one step and ordering (control_design.sampled), if asked for
+    sampled: SampledCertificate | None = None
 
     @property
     def closed_loop_radius(self) -> float:
@@ -66,6 +69,7 @@ def design_to_dict(d: Design) -> dict:
         "closed_loop_radius": d.closed_loop_radius,
         "verification": d.verification.to_dict(),
         "notes": list(d.notes),
+        **({"sampled": d.sampled.to_dict()} if d.sampled is not None else {}),
     }
 
 
@@ -106,5 +110,14 @@ def load_design(path: str | Path) -> Design:
     check = verify_design(ts, options, P, K)
     if not check.verified:
         raise DesignError(f"design file {path} fails verification: {'; '.join(check.failures)}")
+    sampled = None
+    if data.get("sampled") is not None:  # re-checked with numpy like the rest
+        try:
+            sampled = certificate_from_dict(ts, K, data["sampled"], x0=options.x0, mu=options.mu)
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            msg = f"missing field {e}" if isinstance(e, KeyError) else str(e)
+            raise DesignError(f"design file {path} is malformed: sampled: {msg}") from None
+        except DesignError as e:
+            raise DesignError(f"design file {path}: {e}") from None
     return Design(ts, options, P, K, str(data.get("solver", "?")), float(data.get("build_time_s", math.nan)),
-                  float(data.get("solve_time_s", math.nan)), check, tuple(data.get("notes", ())))
+                  float(data.get("solve_time_s", math.nan)), check, tuple(data.get("notes", ())), sampled)

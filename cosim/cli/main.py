@@ -25,7 +25,11 @@ def cmd_design(args) -> int:
     from control_design.design import save_design
 
     validate.writable_file("--out", args.out)
+    if args.certify_step is not None:  # before the design is solved
+        validate.number_in("--certify-step", args.certify_step, 1e-6, 1.0, "s")
     design, wall = make_design(args)
+    if args.certify_step is not None:
+        design = certify_step(design, args.certify_step, args.ordering)
     try:
         save_design(design, args.out)
     except OSError as e:
@@ -38,8 +42,23 @@ def cmd_design(args) -> int:
           + (f", max |u| bound {v.max_input_bound:.4g} N.m" if v.max_input_bound is not None else "") + ")")
     for note in design.notes:
         print(f"note: {note}")
+    if design.sampled is not None:
+        c = design.sampled
+        print(f"sampled loop certified at h = {c.h:g} s, {c.ordering}: rho = {c.rho:.6g} per step "
+              f"(decay {c.decay:.4g} 1/s), ellipsoid level {c.level:.4g} (x0 at {c.check.x0_level:.4g}), "
+              f"solve {c.solve_time_s:.2f} s; scope: the polytopic ZOH model with weights frozen over each step")
     print(f"wrote {args.out}")
     return 0
+
+
+def certify_step(design, h: float, ordering: str):
+    """The design with the certificate of its sampled loop at step ``h`` (s) and ``ordering``
+    (:func:`control_design.sampled.certify_sampled`); DesignError (one line) when it cannot be had."""
+    from dataclasses import replace
+
+    from control_design.sampled import certify_sampled
+
+    return replace(design, sampled=certify_sampled(design, h, ordering))
 
 
 def cmd_simulate(args) -> int:
@@ -187,6 +206,12 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                        "and write design.json.")
     add_design_arguments(p)
     p.add_argument("--out", default="design.json", help="output file (default design.json)")
+    p.add_argument("--certify-step", type=float, metavar="H",
+                   help="also certify the sampled loop at communication step H s (ZOH vertex models, the gains "
+                   "fixed) and record it in the design file; an error when it cannot be certified")
+    p.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="the master's ordering the --certify-step certificate is for (default gauss-seidel; "
+                   "jacobi: one step of delay, an augmented state)")
     p.set_defaults(func=cmd_design)
 
     p = sub.add_parser("build", help="build ArmPlant.fmu and TSPDCController.fmu (FMI 2.0 co-simulation)",

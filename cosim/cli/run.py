@@ -76,15 +76,52 @@ def cmd_run(args) -> int:
     schedule = schedule_for(system, args.reference, reference) if reference else None
     design = bundled_design(system.components["controller"]) if "controller" in system.components else None
     warnings = []
+    certificate = None
     if design is not None:
         w = step_warning(design, args.step, args.ordering)
         if w:
             warnings.append(w)
             print(f"warning: {w}", file=sys.stderr)
+        certificate, more = certificate_statement(design, args, system, start, schedule)
+        say(f"sampled-loop certificate: {certificate['sampled']['text']}")
+        for w in more:
+            warnings.append(w)
+            print(f"warning: {w}", file=sys.stderr)
     layout = trajectory_layout(args, system, schedule)
     say(f"co-simulating {', '.join(f'{n} = {p.name}' for n, p in system.components.items())}: "
         f"{args.t_end:g} s at h = {args.step:g} s, {args.ordering}")
-    return run_into(args, system, start, schedule, warnings, say, layout=layout)
+    return run_into(args, system, start, schedule, warnings, say, layout=layout, certificate=certificate)
+
+
+def certificate_statement(design: dict, args, system, start: dict, schedule) -> tuple[dict, list[str]]:
+    """What the design's certificates say about this run, and the warnings when they do not cover it.
+
+    The run's initial errors are x(0) − x_ref for each set-point (--set controller.theta_ref, the
+    --reference schedule) and each set-point change (:func:`cosim.analysis.certificate.setpoint_errors`).
+    The sampled-loop certificate must name this step and ordering and hold every one of them in its
+    ellipsoid; the continuous one must hold them in its ellipsoid and region (which condition fails is said).
+    """
+    from cosim.analysis.certificate import continuous_conditions, sampled_guarantee, setpoint_errors
+    from plant_fmu.model import STATE_NAMES
+
+    def value(comp: str, var: str, default: float = 0.0) -> float:
+        return float(start.get(comp, {}).get(var, system.parameters.get(comp, {}).get(var, default)))
+
+    x0 = [value("plant", f"{name}_0") for name in STATE_NAMES]
+    refs = [value("controller", "theta_ref")]
+    if schedule is not None and "controller.theta_ref" in schedule.targets:
+        k = schedule.targets.index("controller.theta_ref")
+        refs += [row[k] for row in schedule.values]
+    errors = setpoint_errors(x0, refs)
+    sampled = sampled_guarantee(design, args.step, args.ordering, errors)
+    warnings = [] if sampled["certified"] is not False else [f"the sampled loop is {sampled['text']}"]
+    continuous = []
+    for label, e in errors:
+        failing = continuous_conditions(design, e)
+        if failing:
+            continuous.append({"initial_error": label, "failing": failing})
+            warnings.append(f"the design's certificate does not hold for {label}: {'; '.join(failing)}")
+    return {"sampled": sampled, "continuous_failures": continuous}, warnings
 
 
 def trajectory_layout(args, system, schedule):
@@ -103,7 +140,8 @@ def trajectory_layout(args, system, schedule):
     return layout
 
 
-def run_into(args, system, start: dict, schedule, warnings: list[str], say, layout=None) -> int:
+def run_into(args, system, start: dict, schedule, warnings: list[str], say, layout=None,
+             certificate: dict | None = None) -> int:
     """Run ``system`` in a child process and replace the result in ``--out`` once it is complete.
 
     The run holds a lock on --out (a second run into it is refused, exit 2) and writes into a
@@ -111,6 +149,7 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say, layo
     and is kept when the run fails (exit 1) or is interrupted (SIGINT 130, SIGTERM 143, SIGHUP
     129): that run's partial trajectory and its error go to --out/failed-run/. ``layout``: the
     trajectory's (:func:`trajectory_layout`); None writes the master's rows as they are.
+    ``certificate``: :func:`certificate_statement`'s, recorded in summary.json and the report.
     """
     from atomicio.files import LockBusy, locked
     from cosim.analysis import results as res
@@ -172,6 +211,9 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say, layo
                 names, summary = res.write_result(stage, result, rows, theta_ref=theta_ref,
                                                   title=f"{args.ordering}, h = {args.step:g} s",
                                                   layout=final(rows))
+                if certificate is not None:
+                    summary["certificate"] = certificate
+                    res.write_summary(summary, stage / "summary.json")
                 with deferred_signals():  # a signal now is taken once the result is in place
                     res.commit_result(stage, out, names)
                     committed = True
@@ -196,6 +238,8 @@ def run_into(args, system, start: dict, schedule, warnings: list[str], say, layo
     except OSError as e:  # --out itself: not a folder, not writable
         raise CLIError(f"cannot write into {out}/: {e.strerror or e}") from None
     _report(say, out, len(rows), names, summary)
+    if certificate is not None:
+        say(f"sampled-loop certificate: {certificate['sampled']['text']}")
     return 0
 
 
