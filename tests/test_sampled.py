@@ -206,16 +206,18 @@ def test_cli_certify_step_errors(tmp_path, capsys):
 
 def test_run_reference_warns(fmu_dir, tmp_path, capsys):
     """cosim run --reference with a 30 deg step on the default FMUs (no sampled certificate):
-    the summary records it, stderr warns that the loop is not certified and which condition fails."""
+    the summary records that the loop is not certified, stderr warns which condition of the
+    continuous certificate fails."""
     ref = tmp_path / "ref.csv"
     ref.write_text(f"time,theta_ref\n0,0\n0.005,{math.radians(30.0)}\n")
     out = tmp_path / "out"
     assert main(["run", "--fmus", str(fmu_dir), "--no-build", "--out", str(out), "--t-end", "0.01",
                  "--reference", str(ref), "--quiet"]) == 0
     err = capsys.readouterr().err
-    assert "warning: the sampled loop is NOT certified: the design has no sampled-loop certificate" in err
+    assert "the sampled loop is" not in err  # no sampled certificate: stated in the summary, not warned
     assert "does not hold for x(0) to set-point 0.523599 rad (30 deg): the ellipsoid" in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["certificate"]["sampled"]["certified"] is False
     assert summary["certificate"]["continuous_failures"]
-    assert any("NOT certified" in w for w in summary["warnings"])
+    assert "NOT certified" in summary["certificate"]["sampled"]["text"]
+    assert any("does not hold" in w for w in summary["warnings"])

@@ -100,6 +100,8 @@ def certificate_statement(design: dict, args, system, start: dict, schedule) -> 
     --reference schedule) and each set-point change (:func:`cosim.analysis.certificate.setpoint_errors`).
     The sampled-loop certificate must name this step and ordering and hold every one of them in its
     ellipsoid; the continuous one must hold them in its ellipsoid and region (which condition fails is said).
+    Warnings: a sampled certificate that does not cover the run, and each initial error outside the
+    continuous certificate; a design without a sampled certificate is only stated.
     """
     from cosim.analysis.certificate import continuous_conditions, sampled_guarantee, setpoint_errors
     from plant_fmu.model import STATE_NAMES
@@ -114,7 +116,10 @@ def certificate_statement(design: dict, args, system, start: dict, schedule) -> 
         refs += [row[k] for row in schedule.values]
     errors = setpoint_errors(x0, refs)
     sampled = sampled_guarantee(design, args.step, args.ordering, errors)
-    warnings = [] if sampled["certified"] is not False else [f"the sampled loop is {sampled['text']}"]
+    # a design without a sampled certificate (every default one) is stated, not warned about on every
+    # run; a certificate that does not cover this run is a warning
+    warnings = [f"the sampled loop is {sampled['text']}"] if sampled["certified"] is False and \
+        design.get("sampled") else []
     continuous = []
     for label, e in errors:
         failing = continuous_conditions(design, e)
