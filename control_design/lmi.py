@@ -4,7 +4,9 @@ The problem is posed in scaled coordinates x = S·x̃, t = t_s·τ, u = u_s·ũ,
 takes its entries from 1e-2…1e5 to order one; gains and P are mapped back to SI.
 It is posed as a phase-I problem: maximize the margin s (capped) with which every
 negativity LMI holds, so an infeasible request is a clean non-positive optimum,
-not a solver failure, and a feasible one has a margin to show.
+not a solver failure, and a feasible one has a margin to show. The guaranteed-cost
+objective instead minimizes the cost level ℓ with every negativity LMI held at a fixed
+margin :data:`COST_MARGIN`.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from control_design.conditions import C_DELTA, C_OMEGA, DesignOptions, pair_conditions, pair_terms
+from control_design.conditions import C_DELTA, C_OMEGA, DesignOptions, cost_blocks, pair_conditions, pair_terms
 from control_design.tsmodel import TSModel
 
 
@@ -59,15 +61,27 @@ class LMIProblem:
     scaling: Scaling
     n_lmis: int
     labels: list = field(default_factory=list)
+    #: cost objective: the level ℓ (J ≤ cost_scale·ℓ, J in SI units) and that scale
+    level: cp.Variable | None = None
+    cost_scale: float = 1.0
 
 
 SMARGIN_CAP = 1
 X_CAP = 100.0  # normalization X ≤ X_CAP·I in scaled units; x0 has scaled size 1
 HARD_MARGIN = 1e-6  # relative slack kept on the bound LMIs so that solver tolerance cannot break them
+#: The tighter slack of a retry whose answer missed a bound (synthesis._attempts)
+TIGHT_MARGIN = 1e-4
+#: Cost objective: every negativity LMI ⪯ −COST_MARGIN·I (scaled units), so that the strict
+#: inequalities the check needs hold by more than the solver's tolerance (~1e-8).
+COST_MARGIN = 1e-5
 
 
-def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling) -> LMIProblem:
-    """Pose the PDC LMIs for ``ts`` and ``options`` in scaled coordinates."""
+def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling,
+                  hard_margin: float = HARD_MARGIN) -> LMIProblem:
+    """Pose the PDC LMIs for ``ts`` and ``options`` in scaled coordinates.
+
+    ``hard_margin`` is the relative slack kept on the x0, input-bound and region LMIs.
+    """
     S = scaling.S
     Si = np.linalg.inv(S)
     t_s = 1.0 / scaling.w
@@ -80,16 +94,38 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling) -> LMIP
     alpha.value = options.alpha * t_s
     X = cp.Variable((n, n), symmetric=True, name="X")
     M = [cp.Variable((1, n), name=f"M{j + 1}") for j in range(r)]
-    s = cp.Variable(name="margin")
+    cost = options.objective == "cost"
+    s = cp.Parameter(nonneg=True, value=COST_MARGIN, name="margin") if cost else cp.Variable(name="margin")
 
     def Y(i, j):  # G_ij + 2αX, the decay-shifted closed-loop term
         return A[i] @ X + X @ A[i].T + B @ M[j] + M[j].T @ B.T + 2 * alpha * X
 
-    cons = [X >> 1e-6 * I, X << X_CAP * I, s <= SMARGIN_CAP]
-    labels = []
-    for i, j, term in pair_conditions(r, options.relaxed, Y):
-        cons.append(term << -s * I)
-        labels.append(f"stability ({i + 1},{j + 1})")
+    level, cost_scale = None, 1.0
+    if cost:
+        # J = ∫(xᵀQx + R u²)dt = cost_scale·∫(x̃ᵀQ̃x̃ + R̃ũ²)dτ, Q̃ and R̃ normalized to order one
+        Qt = t_s * (S @ np.diag(options.Q) @ S)
+        Rt = t_s * scaling.u_s ** 2 * options.R
+        cost_scale = max(float(np.max(np.diag(Qt))), Rt)
+        Qt, Rt = Qt / cost_scale, Rt / cost_scale
+        q = np.diag(Qt)
+        Qh = np.diag(np.sqrt(q))[:, q > 0.0]
+        k = Qh.shape[1]
+        level = cp.Variable(nonneg=True, name="level")
+
+        def Omega(i, j):  # Ωᵢⱼ of conditions.cost_blocks on the normalized X (ellipsoid {xᵀPx ≤ 1})
+            return cp.bmat(cost_blocks(Y(i, j), X @ Qh, M[j].T, level, 1.0 / Rt, k))
+
+        cons = [X >> 1e-6 * I]
+        labels = []
+        for i, j, term in pair_conditions(r, options.relaxed, Omega):
+            cons.append(term << -s * np.eye(n + k + 1))
+            labels.append(f"cost ({i + 1},{j + 1})")
+    else:
+        cons = [X >> 1e-6 * I, X << X_CAP * I, s <= SMARGIN_CAP]
+        labels = []
+        for i, j, term in pair_conditions(r, options.relaxed, Y):
+            cons.append(term << -s * I)
+            labels.append(f"stability ({i + 1},{j + 1})")
 
     if options.pole_radius is not None:
         rho = options.pole_radius * t_s
@@ -99,22 +135,22 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling) -> LMIP
             labels.append(f"pole disk ({i + 1},{j + 1})")
 
     x0 = Si @ np.asarray(options.x0)
-    if options.mu is not None or options.contain_region:
-        cons.append(cp.bmat([[(1 - HARD_MARGIN) * np.ones((1, 1)), x0.reshape(1, n)], [x0.reshape(n, 1), X]]) >> 0)
+    if options.mu is not None or options.contain_region or cost:
+        cons.append(cp.bmat([[(1 - hard_margin) * np.ones((1, 1)), x0.reshape(1, n)], [x0.reshape(n, 1), X]]) >> 0)
         labels.append("x0 in ellipsoid")
     if options.mu is not None:
-        mu2 = (1 - HARD_MARGIN) * (options.mu / scaling.u_s) ** 2
+        mu2 = (1 - hard_margin) * (options.mu / scaling.u_s) ** 2
         for j in range(r):
             cons.append(cp.bmat([[X, M[j].T], [M[j], mu2 * np.ones((1, 1))]]) >> 0)
             labels.append(f"input bound rule {j + 1}")
     if options.contain_region:
         for c, b in ((C_DELTA, ts.region.delta_max), (C_OMEGA, ts.region.omega_max)):
             cs = S.T @ c
-            cons.append(cs @ X @ cs <= (1 - HARD_MARGIN) * b * b)
+            cons.append(cs @ X @ cs <= (1 - hard_margin) * b * b)
             labels.append("ellipsoid in region")
 
-    problem = cp.Problem(cp.Maximize(s), cons)
-    return LMIProblem(problem, alpha, X, M, s, scaling, len(labels), labels)
+    problem = cp.Problem(cp.Minimize(level) if cost else cp.Maximize(s), cons)
+    return LMIProblem(problem, alpha, X, M, s, scaling, len(labels), labels, level, cost_scale)
 
 
 def unscale(lp: LMIProblem) -> tuple[np.ndarray, np.ndarray]:

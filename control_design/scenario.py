@@ -24,6 +24,10 @@ DEFAULT_STRUCTURE = "paper16"
 #: Decay rate α (1/s) and input bound μ (N·m) of the default design.
 DEFAULT_ALPHA = 3.0
 DEFAULT_MU = 10.0
+#: Weights of the guaranteed-cost design (``--objective cost``): J = ∫(xᵀ diag(Q) x + R·τ²) dt,
+#: x = [θm, θg, θa, ωm, ωg, ωa] (rad, rad/s), τ in N·m. Chosen by ``python -m bench.cost``.
+DEFAULT_COST_Q = (0.0, 0.0, 1000.0, 0.0, 0.0, 0.0)
+DEFAULT_COST_R = 1e-3
 #: Operating region of the T–S model: |Δ| ≤ delta_max (rad), |ωm| ≤ omega_max (rad/s).
 DEFAULT_DELTA_MAX = 2.0 * math.pi
 DEFAULT_OMEGA_MAX = 10.0

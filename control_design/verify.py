@@ -2,6 +2,9 @@
 
 Every condition is checked in P-form on the closed loop Aᵢ + B Kⱼ and normalized
 by P = L Lᵀ, so the numbers are rates in 1/s whatever the scaling of the state.
+For the guaranteed-cost objective the check also computes, from P and the Kⱼ alone, the
+smallest γ for which V = γ·xᵀPx satisfies V̇ + 2αV + xᵀQx + R·u² ≤ 0 on every vertex pair,
+and so the certified bound J ≤ γ·x0ᵀPx0.
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_design.conditions import C_DELTA, C_OMEGA, DesignOptions, pair_conditions, pair_terms
+from control_design.conditions import C_DELTA, C_OMEGA, DesignOptions, cost_blocks, pair_conditions, pair_terms
 from control_design.tsmodel import TSModel
 
 
@@ -20,6 +23,9 @@ class Verification:
 
     ``max_eig`` is the largest eigenvalue (1/s) over all stability LMIs, normalized
     by P; it must be < 0. ``n_lmis`` counts every matrix inequality checked.
+    Cost objective: ``cost_level`` γ (units of J) is the smallest scale for which γP is a
+    guaranteed-cost matrix on every pair, and ``cost_bound`` = γ·x0ᵀPx0 bounds
+    J = ∫(xᵀQx + R·u²)dt from x0 (while the trajectory stays in the region).
     """
 
     verified: bool
@@ -30,6 +36,8 @@ class Verification:
     max_pole_norm: float | None = None
     region_use: float | None = None
     failures: tuple[str, ...] = ()
+    cost_level: float | None = None
+    cost_bound: float | None = None
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -60,6 +68,7 @@ def verify_design(ts: TSModel, options: DesignOptions, P: np.ndarray, K: np.ndar
         n_lmis += 1
     if not max_eig < 0.0:
         failures.append(f"stability LMI violated: largest eigenvalue {max_eig:.3g} 1/s")
+    cost_level = _cost_level(ts, options, P, K, Acl) if options.objective == "cost" and max_eig < 0.0 else None
 
     max_pole = None
     if options.pole_radius is not None:
@@ -92,6 +101,47 @@ def verify_design(ts: TSModel, options: DesignOptions, P: np.ndarray, K: np.ndar
         if not region_use <= 1.0:
             failures.append(f"ellipsoid leaves the region: uses {region_use:.4g} of it")
 
+    cost_bound = None
+    if options.objective == "cost":
+        if cost_level is None or not np.isfinite(cost_level):
+            failures.append("no guaranteed-cost level: the cost LMIs do not hold for any scale of P")
+            cost_level = None
+        else:
+            cost_bound = cost_level * float(x0 @ P @ x0)
+
     return Verification(
-        not failures, max_eig, n_lmis, x0_level, max_u, max_pole, region_use, tuple(failures)
+        not failures, max_eig, n_lmis, x0_level, max_u, max_pole, region_use, tuple(failures),
+        cost_level, cost_bound,
     )
+
+
+def _cost_level(ts: TSModel, options: DesignOptions, P: np.ndarray, K: np.ndarray, Acl) -> float:
+    """Smallest γ with γ·G + W ⪯ 0 on every pair condition of the P-form cost blocks.
+
+    The P-form of Ωᵢⱼ (congruence with diag(P, I, I)) at level 1 is
+    [[Gᵢⱼ, Q^{1/2}, Kⱼᵀ], [·, −I, 0], [Kⱼ, 0, −R⁻¹]], Gᵢⱼ = He(P(Aᵢ + BKⱼ)) + 2αP; a pair
+    condition N (conditions.pair_conditions) holds at level γ iff γ·N₁₁ + N₁₂(−N₂₂)⁻¹N₂₁ ⪯ 0
+    (Schur complement; multiplied by γ it is V̇ + 2αV + xᵀQx + R·u² ≤ 0 with V = γxᵀPx).
+    N₁₁ ≺ 0 (the stability check), so γ is the largest generalized eigenvalue of (W, −N₁₁).
+    """
+    Qh = options.q_sqrt
+    k = Qh.shape[1]
+    r = ts.n_rules
+
+    def Om(i, j):
+        G = Acl[i][j].T @ P + P @ Acl[i][j] + 2.0 * options.alpha * P
+        return np.block(cost_blocks(G, Qh, K[j : j + 1].T, 1.0, 1.0 / options.R, k))
+
+    gamma = 0.0
+    for _, _, N in pair_conditions(r, options.relaxed, Om):
+        N = 0.5 * (N + N.T)
+        G, N12, N22 = N[:6, :6], N[:6, 6:], N[6:, 6:]
+        W = N12 @ np.linalg.solve(-N22, N12.T)
+        try:
+            Lg = np.linalg.cholesky(-G)
+        except np.linalg.LinAlgError:
+            return float("inf")
+        Lgi = np.linalg.inv(Lg)
+        Z = Lgi @ W @ Lgi.T
+        gamma = max(gamma, float(np.linalg.eigvalsh(0.5 * (Z + Z.T)).max()))
+    return gamma

@@ -37,8 +37,8 @@ def make_design(args, progress=print):
     if problem:
         raise CLIError(f"--solver {args.solver}: {problem}")
     if args.max_alpha:
-        def step(alpha, status, margin):
-            progress(f"  alpha = {alpha:8.4f} 1/s: {'feasible' if margin and margin > 0 else 'infeasible'}")
+        def step(alpha, outcome):
+            progress(f"  alpha = {alpha:8.4f} 1/s: {outcome}")
         progress(f"bisecting on alpha for {args.structure} ({options.describe()}) ...")
         design = max_alpha(ts, options, solver=args.solver, progress=step)
     else:
