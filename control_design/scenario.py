@@ -25,9 +25,15 @@ DEFAULT_STRUCTURE = "paper16"
 DEFAULT_ALPHA = 3.0
 DEFAULT_MU = 10.0
 #: Weights of the guaranteed-cost design (``--objective cost``): J = ∫(xᵀ diag(Q) x + R·τ²) dt,
-#: x = [θm, θg, θa, ωm, ωg, ωa] (rad, rad/s), τ in N·m. Chosen by ``python -m bench.cost``.
-DEFAULT_COST_Q = (0.0, 0.0, 1000.0, 0.0, 0.0, 0.0)
+#: x = [θm, θg, θa, ωm, ωg, ωa] (rad, rad/s), τ in N·m; and the input bound (N·m) and region
+#: (rad, rad/s) the command line uses with it. Chosen by ``python -m bench.cost`` (docs/design.md).
+DEFAULT_COST_Q = (100.0, 100.0, 100.0, 1.0, 1.0, 1.0)
 DEFAULT_COST_R = 1e-3
+COST_MU = 5.0
+COST_DELTA_MAX = 0.5
+COST_OMEGA_MAX = 2.0
+#: Named diagonals of Q for ``--Q``.
+COST_Q_PRESETS = {"fast": DEFAULT_COST_Q, "identity": (1.0,) * 6, "arm": (0.0, 0.0, 100.0, 0.0, 0.0, 0.0)}
 #: Operating region of the T–S model: |Δ| ≤ delta_max (rad), |ωm| ≤ omega_max (rad/s).
 DEFAULT_DELTA_MAX = 2.0 * math.pi
 DEFAULT_OMEGA_MAX = 10.0

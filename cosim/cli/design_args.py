@@ -13,7 +13,7 @@ from control_design import scenario
 from controller_fmu.pdc import STRUCTURES
 from cosim.cli.errors import CLIError
 from cosim.cli.validate import design_options as check_design_options
-from cosim.cli.validate import load_params, parse_x0
+from cosim.cli.validate import load_params, number_in, parse_x0
 
 
 def make_design(args, progress=print):
@@ -23,12 +23,13 @@ def make_design(args, progress=print):
     from control_design.tsmodel import Region, build_ts_model
 
     params = load_params(args.params)
-    check_design_options(args, params)
+    check_design_options(args, params)  # fills the objective's defaults of --mu and the region first
+    Q, R = cost_weights(args)
     try:
         region = Region(args.delta_max, args.omega_max)
         options = DesignOptions(alpha=args.alpha, mu=None if args.mu == 0 else args.mu, x0=parse_x0(args.x0),
                                 relaxed=args.relaxed, pole_radius=args.pole_radius,
-                                contain_region=args.contain_region)
+                                contain_region=args.contain_region, objective=args.objective, Q=Q, R=R)
         t = time.perf_counter()
         ts = build_ts_model(params, args.structure, region)
     except ValueError as e:
@@ -44,6 +45,39 @@ def make_design(args, progress=print):
     else:
         design = synthesize(ts, options, solver=args.solver)
     return design, time.perf_counter() - t
+
+
+#: Largest weight --Q / --R take (the LMIs are scaled by them; beyond, the numbers lose meaning).
+WEIGHT_MAX = 1e9
+
+
+def cost_weights(args) -> tuple[tuple[float, ...] | None, float | None]:
+    """(Q diagonal, R) of --Q / --R, checked; (None, None) for the decay objective."""
+    objective = getattr(args, "objective", "decay")
+    q_text, r = getattr(args, "Q", None), getattr(args, "R", None)
+    if objective != "cost":
+        if q_text is not None or r is not None:
+            raise CLIError("--Q and --R are weights of --objective cost")
+        return None, None
+    if q_text is None:
+        Q = scenario.DEFAULT_COST_Q
+    elif q_text in scenario.COST_Q_PRESETS:
+        Q = scenario.COST_Q_PRESETS[q_text]
+    else:
+        try:
+            Q = tuple(float(v) for v in q_text.split(","))
+        except ValueError:
+            Q = ()
+        if len(Q) != 6:
+            raise CLIError(f"--Q must be 6 comma-separated diagonal weights or one of "
+                           f"{', '.join(scenario.COST_Q_PRESETS)}, got {q_text!r}")
+    for q in Q:
+        number_in("--Q entries", q, 0.0, WEIGHT_MAX, "(diagonal of Q, >= 0)")
+    if not any(q > 0.0 for q in Q):
+        raise CLIError("--Q must weight at least one state")
+    R = scenario.DEFAULT_COST_R if r is None else r
+    number_in("--R", R, 0.0, WEIGHT_MAX, "(input weight per (N.m)^2, > 0)", open_lo=True)
+    return Q, R
 
 
 def design_from_args(args, say=print):
@@ -68,19 +102,28 @@ def add_design_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--alpha", type=float, default=scenario.DEFAULT_ALPHA,
                    help=f"decay rate alpha in 1/s (default {scenario.DEFAULT_ALPHA:g})")
     g.add_argument("--max-alpha", action="store_true", help="find the largest feasible alpha by bisection")
-    g.add_argument("--mu", type=float, default=scenario.DEFAULT_MU,
+    g.add_argument("--mu", type=float,
                    help="bound on |tau_in| in N.m for trajectories from x0; 0 = none "
-                   f"(default {scenario.DEFAULT_MU:g})")
+                   f"(default {scenario.DEFAULT_MU:g}; {scenario.COST_MU:g} with --objective cost)")
     g.add_argument("--x0", help="initial state 'th_m,th_g,th_a,w_m,w_g,w_a' in rad, rad/s "
                    "(default: the paper's, arm at 2 deg)")
     g.add_argument("--relaxed", action="store_true", help="relaxed conditions of Tuan et al. (2001)")
     g.add_argument("--pole-radius", type=float, help="closed-loop poles inside |s| < R (1/s)")
     g.add_argument("--no-contain-region", dest="contain_region", action="store_false",
                    help="do not require the invariant ellipsoid to stay in the operating region")
-    g.add_argument("--delta-max", type=float, default=scenario.DEFAULT_DELTA_MAX,
-                   help="region bound on the gearbox deflection |theta_m - theta_g| in rad (default 2*pi)")
-    g.add_argument("--omega-max", type=float, default=scenario.DEFAULT_OMEGA_MAX,
-                   help=f"region bound on the motor speed |omega_m| in rad/s (default {scenario.DEFAULT_OMEGA_MAX:g})")
+    g.add_argument("--delta-max", type=float,
+                   help="region bound on the gearbox deflection |theta_m - theta_g| in rad (default 2*pi; "
+                   f"{scenario.COST_DELTA_MAX:g} with --objective cost)")
+    g.add_argument("--omega-max", type=float,
+                   help=f"region bound on the motor speed |omega_m| in rad/s (default {scenario.DEFAULT_OMEGA_MAX:g}; "
+                   f"{scenario.COST_OMEGA_MAX:g} with --objective cost)")
+    g.add_argument("--objective", choices=("decay", "cost"), default="decay",
+                   help="decay: any design meeting alpha, mu and the region (default); cost: the guaranteed-cost "
+                   "PDC, minimizing a certified bound on J = int(x'Qx + R tau^2) dt from x0")
+    g.add_argument("--Q", help="cost: the 6 diagonal state weights 'q_th_m,q_th_g,q_th_a,q_w_m,q_w_g,q_w_a' or a "
+                   f"preset ({', '.join(scenario.COST_Q_PRESETS)}; default fast = "
+                   f"{','.join(f'{q:g}' for q in scenario.DEFAULT_COST_Q)})")
+    g.add_argument("--R", type=float, help=f"cost: input weight per (N.m)^2 (default {scenario.DEFAULT_COST_R:g})")
     g.add_argument("--params", help="JSON file of plant parameters (name: value, SI units) overriding defaults")
     g.add_argument("--solver", default=scenario.DEFAULT_SOLVER,
                    help=f"cvxpy SDP solver (default {scenario.DEFAULT_SOLVER}; SCS for comparison)")

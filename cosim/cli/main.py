@@ -36,6 +36,8 @@ def cmd_design(args) -> int:
           f"total {wall:.3f} s")
     print(f"verified: {v.verified} ({v.n_lmis} LMIs, largest eigenvalue {v.max_eig:.3g} 1/s"
           + (f", max |u| bound {v.max_input_bound:.4g} N.m" if v.max_input_bound is not None else "") + ")")
+    if v.cost_bound is not None:
+        print(f"guaranteed cost: J = int(x'Qx + R tau^2) dt <= {v.cost_bound:.6g} from x0")
     for note in design.notes:
         print(f"note: {note}")
     print(f"wrote {args.out}")

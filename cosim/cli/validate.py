@@ -14,6 +14,7 @@ import os
 import sys
 from pathlib import Path
 
+from control_design import scenario
 from cosim.cli.errors import CLIError
 
 #: Communication step (s): below this the run cannot finish in any useful time, above it the
@@ -124,9 +125,22 @@ def readable_folder(option: str, path: str | Path) -> Path:
     return path
 
 
+def objective_defaults(args) -> None:
+    """Fill --mu, --delta-max and --omega-max left unset with the defaults of --objective:
+    the decay design's, or the guaranteed-cost preset's (control_design.scenario)."""
+    cost = getattr(args, "objective", "decay") == "cost"
+    for name, decay, cost_value in (("mu", scenario.DEFAULT_MU, scenario.COST_MU),
+                                    ("delta_max", scenario.DEFAULT_DELTA_MAX, scenario.COST_DELTA_MAX),
+                                    ("omega_max", scenario.DEFAULT_OMEGA_MAX, scenario.COST_OMEGA_MAX)):
+        if getattr(args, name, None) is None:
+            setattr(args, name, cost_value if cost else decay)
+
+
 def design_options(args, params=None) -> None:
     """The design options of :func:`cosim.cli.design_args.add_design_arguments`, before any design;
-    ``params`` are the plant parameters of ``--params`` if already read (else read here)."""
+    ``params`` are the plant parameters of ``--params`` if already read (else read here).
+    Fills the unset --mu / --delta-max / --omega-max first (:func:`objective_defaults`)."""
+    objective_defaults(args)
     number_in("--alpha", args.alpha, 0.0, ALPHA_MAX, "1/s")
     if args.mu != 0:
         number_in("--mu", args.mu, *MU_RANGE, "N.m (0 = no bound)")
