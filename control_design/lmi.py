@@ -77,10 +77,13 @@ COST_MARGIN = 1e-5
 
 
 def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling,
-                  hard_margin: float = HARD_MARGIN) -> LMIProblem:
+                  hard_margin: float = HARD_MARGIN, level_cap: float | None = None) -> LMIProblem:
     """Pose the PDC LMIs for ``ts`` and ``options`` in scaled coordinates.
 
     ``hard_margin`` is the relative slack kept on the x0, input-bound and region LMIs.
+    ``level_cap`` (cost objective, units of J): instead of minimizing the cost level, keep it
+    ≤ level_cap and maximize the margin of the negativity LMIs (phase I again), which gives a
+    well-centred answer near an optimum the solver reached only inaccurately.
     """
     S = scaling.S
     Si = np.linalg.inv(S)
@@ -95,7 +98,11 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling,
     X = cp.Variable((n, n), symmetric=True, name="X")
     M = [cp.Variable((1, n), name=f"M{j + 1}") for j in range(r)]
     cost = options.objective == "cost"
-    s = cp.Parameter(nonneg=True, value=COST_MARGIN, name="margin") if cost else cp.Variable(name="margin")
+    centred = cost and level_cap is not None
+    if cost and not centred:
+        s = cp.Parameter(nonneg=True, value=COST_MARGIN, name="margin")
+    else:
+        s = cp.Variable(name="margin")
 
     def Y(i, j):  # G_ij + 2αX, the decay-shifted closed-loop term
         return A[i] @ X + X @ A[i].T + B @ M[j] + M[j].T @ B.T + 2 * alpha * X
@@ -116,6 +123,8 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling,
             return cp.bmat(cost_blocks(Y(i, j), X @ Qh, M[j].T, level, 1.0 / Rt, k))
 
         cons = [X >> 1e-6 * I]
+        if centred:
+            cons += [level <= level_cap / cost_scale, s <= SMARGIN_CAP]
         labels = []
         for i, j, term in pair_conditions(r, options.relaxed, Omega):
             cons.append(term << -s * np.eye(n + k + 1))
@@ -149,7 +158,7 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling,
             cons.append(cs @ X @ cs <= (1 - hard_margin) * b * b)
             labels.append("ellipsoid in region")
 
-    problem = cp.Problem(cp.Minimize(level) if cost else cp.Maximize(s), cons)
+    problem = cp.Problem(cp.Minimize(level) if cost and not centred else cp.Maximize(s), cons)
     return LMIProblem(problem, alpha, X, M, s, scaling, len(labels), labels, level, cost_scale)
 
 

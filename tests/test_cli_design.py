@@ -139,3 +139,41 @@ def test_help(tmp_path):
 def test_out_in_missing_folder(tmp_path):
     proc = run(["design", "--structure", "reduced4", "--out", "no/such/dir/x.json"], tmp_path)
     assert_one_line_error(proc, "x.json")
+
+
+def test_design_cost_objective(workdir):
+    from control_design import scenario
+
+    proc = run(["design", "--objective", "cost", "--structure", "reduced4", "--out", "c.json"], workdir)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((workdir / "c.json").read_text())
+    o, v = data["options"], data["verification"]
+    assert o["objective"] == "cost" and o["Q"] == list(scenario.DEFAULT_COST_Q) and o["R"] == scenario.DEFAULT_COST_R
+    # the cost preset's input bound and region are the defaults of --objective cost
+    assert o["mu"] == scenario.COST_MU
+    assert data["region"] == {"delta_max": scenario.COST_DELTA_MAX, "omega_max": scenario.COST_OMEGA_MAX}
+    assert v["verified"] is True and v["cost_bound"] > 0 and v["max_input_bound"] <= scenario.COST_MU
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("guaranteed cost"))
+    assert float(line.rsplit("<=", 1)[1].split()[0]) == pytest.approx(v["cost_bound"], rel=1e-5)
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--Q", "1,1,1,1,1,1"], "--objective cost"),
+    (["--objective", "cost", "--Q", "1,2,3"], "--Q"),
+    (["--objective", "cost", "--Q=-1,0,0,0,0,0"], "--Q"),
+    (["--objective", "cost", "--R", "0"], "--R"),
+])
+def test_design_cost_bad_weights(tmp_path, args, fragment):
+    proc = run(["design", "--structure", "reduced4", *args, "--out", "x.json"], tmp_path)
+    assert_one_line_error(proc, fragment)
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_max_alpha_mu12_progress(tmp_path):
+    """Issue 13: reduced4 at mu = 12 reached 1.289 (mu = 11 gives 5.53); probes say what they found."""
+    proc = run(["design", "--structure", "reduced4", "--max-alpha", "--mu", "12", "--out", "a.json"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    probes = [ln.split(":")[-1].strip() for ln in proc.stdout.splitlines() if ln.startswith("  alpha =")]
+    assert probes and set(probes) <= {"verified", "verified after retry", "infeasible", "solved, not verified"}
+    alpha = json.loads((tmp_path / "a.json").read_text())["options"]["alpha"]
+    assert alpha >= 5.53 * (1 - 0.02)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from control_design import conditions, lmi
+from control_design import conditions, lmi, scenario
 from control_design.conditions import DesignOptions
 from control_design.design import load_design, save_design
 from control_design.errors import DesignError, InfeasibleError, SolverFailure
@@ -341,3 +341,174 @@ def test_load_design_rejects(tmp_path, design4, case):
     }.get(case)
     if expected:
         assert expected in msg, msg
+
+
+# --- guaranteed cost (objective "cost") ------------------------------------------------------
+
+COST_REGION = Region(scenario.COST_DELTA_MAX, scenario.COST_OMEGA_MAX)
+COST_OPTIONS = DesignOptions(objective="cost", mu=scenario.COST_MU)
+
+
+@pytest.fixture(scope="module")
+def ts4_cost():
+    return build_ts_model(structure="reduced4", region=COST_REGION)
+
+
+@pytest.fixture(scope="module")
+def cost4(ts4_cost):
+    return synthesize(ts4_cost, COST_OPTIONS)
+
+
+def cost_pair_matrices(ts, P, K, alpha, Q, R):
+    """Yield V̇ + 2αV + xᵀQx + R·u² as a quadratic form on each basic pair, written out by hand.
+
+    (i, i): HᵢᵢᵀP + … + Q + KᵢᵀRKᵢ; (i < j), the sum of the two, whose input term is the Schur
+    complement of Ωᵢⱼ + Ωⱼᵢ: 2Q + (Kᵢ + Kⱼ)ᵀR(Kᵢ + Kⱼ)/2.
+    """
+    Qm = np.diag(Q)
+    r = len(ts.A)
+    H = [[None] * r for _ in range(r)]
+    for i in range(r):
+        for j in range(r):
+            Acl = ts.A[i] + ts.B @ K[j][None, :]
+            H[i][j] = Acl.T @ P + P @ Acl + 2.0 * alpha * P
+    for i in range(r):
+        yield H[i][i] + Qm + R * np.outer(K[i], K[i])
+        for j in range(i + 1, r):
+            k = K[i] + K[j]
+            yield H[i][j] + H[j][i] + 2.0 * Qm + 0.5 * R * np.outer(k, k)
+
+
+def test_cost_design_certificate(ts4_cost, cost4):
+    d, v = cost4, cost4.verification
+    o = d.options
+    assert v.verified, v.failures
+    assert o.objective == "cost" and o.Q == scenario.DEFAULT_COST_Q and o.R == scenario.DEFAULT_COST_R
+    check_numpy(ts4_cost, d.P, d.K, o.alpha, o.mu, PAPER_X0)  # decay, input bound, region as ever
+    Pc = v.cost_level * d.P
+    worst = max(normalized_max_eig(M, np.linalg.cholesky(Pc))
+                for M in cost_pair_matrices(ts4_cost, Pc, d.K, o.alpha, o.Q, o.R))
+    assert worst <= 1e-9, worst
+    # the level is the smallest one: 0.1 % less breaks a pair
+    Pl = 0.999 * Pc
+    assert max(normalized_max_eig(M, np.linalg.cholesky(Pl))
+               for M in cost_pair_matrices(ts4_cost, Pl, d.K, o.alpha, o.Q, o.R)) > 0
+    x0 = np.asarray(PAPER_X0)
+    assert v.cost_bound == pytest.approx(x0 @ Pc @ x0, rel=1e-12)
+    # a tampered gain loses the certificate
+    assert not verify_design(ts4_cost, o, d.P, 1.5 * d.K).verified
+
+
+def _cost_along(ts, d, x0, t_end):
+    """J(t_end) and x(t_end) of the nonlinear plant under the continuous PDC law (scipy, not the master)."""
+    from scipy.integrate import solve_ivp
+
+    from cosim.analysis.reference import pdc_law
+    from plant_fmu import model
+
+    u, _ = pdc_law(d)
+    Q, R = np.diag(d.options.Q), d.options.R
+
+    def f(t, y):
+        x = y[:6]
+        tau = u(x)
+        return [*model.derivatives(ts.params, x, tau), x @ Q @ x + R * tau * tau]
+
+    sol = solve_ivp(f, (0.0, t_end), [*x0, 0.0], method="DOP853", rtol=1e-8, atol=1e-11)
+    assert sol.success
+    return sol.y[6, -1], sol.y[:6, -1]
+
+
+def test_cost_bound_holds_in_simulation(ts4_cost, cost4):
+    """J(T) + V(x(T)) ≤ V(x0), V = γxᵀPx, from the paper's x0 and random x0 in the ellipsoid."""
+    d = cost4
+    Pc = d.verification.cost_level * d.P
+    rng = np.random.default_rng(13)
+    L = np.linalg.cholesky(d.P)
+    starts = [np.asarray(PAPER_X0)]
+    for _ in range(2):
+        z = rng.normal(size=6)
+        z *= rng.uniform(0.3, 1.0) / np.linalg.norm(z)
+        starts.append(np.linalg.solve(L.T, z))  # xᵀPx = |z|² ≤ 1
+    for x0 in starts:
+        assert ts4_cost.in_region(x0)
+        J, xT = _cost_along(ts4_cost, d, x0, 0.5)
+        bound = x0 @ Pc @ x0
+        assert J + xT @ Pc @ xT <= bound * (1 + 1e-7), (x0, J, bound)
+        assert J > 0.2 * bound  # and the bound is not vacuous
+        if x0 is starts[0]:
+            assert J <= d.verification.cost_bound
+
+
+def test_cost_bound_scales_with_the_weights(ts4_cost, cost4):
+    """(kQ, kR) multiplies the optimal bound by k: the LMIs are homogeneous in (Q, R, level)."""
+    o = cost4.options
+    d = synthesize(ts4_cost, replace(o, Q=tuple(10.0 * q for q in o.Q), R=10.0 * o.R))
+    assert d.verification.verified
+    assert d.verification.cost_bound == pytest.approx(10.0 * cost4.verification.cost_bound, rel=2e-3)
+
+
+def test_cost_infeasible_request(ts4_cost):
+    with pytest.raises(InfeasibleError) as info:
+        synthesize(ts4_cost, replace(COST_OPTIONS, alpha=200.0, mu=0.01))
+    msg = str(info.value)
+    assert "infeasible" in msg and "cost Q=" in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(objective="cost", Q=(1.0, 0, 0, 0, 0, -1.0)), "Q must"),
+    (dict(objective="cost", Q=(1.0, 0, 0)), "Q must"),
+    (dict(objective="cost", R=0.0), "R must"),
+    (dict(Q=(1.0,) * 6), "objective 'cost'"),
+    (dict(objective="lq"), "objective must"),
+])
+def test_cost_options_rejected(kw, match):
+    with pytest.raises(ValueError, match=match):
+        DesignOptions(**kw)
+
+
+def test_cost_json_round_trip(tmp_path, cost4):
+    path = tmp_path / "c.json"
+    save_design(cost4, path)
+    data = json.loads(path.read_text())
+    assert data["options"]["objective"] == "cost" and data["options"]["Q"] == list(scenario.DEFAULT_COST_Q)
+    back = load_design(path)
+    assert back.options == cost4.options
+    assert back.verification.cost_bound == pytest.approx(cost4.verification.cost_bound, rel=1e-12)
+
+
+# --- rounding and max-alpha defects (issue 13) -----------------------------------------------
+
+@pytest.mark.parametrize("alpha, mu", [(1, 8), (3, 12), (1, 12.5), (2, 12.5), (2, 15)])
+def test_rounding_points_verify(ts4, alpha, mu):
+    """Points the LMIs prove but whose answer missed the input bound by 1e-9..1e-6 relative."""
+    d = synthesize(ts4, DesignOptions(alpha=alpha, mu=mu))
+    assert d.verification.verified
+    check_numpy(ts4, d.P, d.K, alpha, mu, PAPER_X0)
+
+
+def test_max_alpha_monotone_in_mu(ts4):
+    alphas = {mu: max_alpha(ts4, DesignOptions(mu=mu)) for mu in (11.0, 12.0, 13.0)}
+    a = {mu: d.options.alpha for mu, d in alphas.items()}
+    assert a[11.0] > 5.0  # 5.53 (docs/design.md)
+    assert a[12.0] >= a[11.0] * (1 - 0.02) and a[13.0] >= a[12.0] * (1 - 0.02), a
+    check_numpy(ts4, alphas[12.0].P, alphas[12.0].K, a[12.0], 12.0, PAPER_X0)
+
+
+def test_max_alpha_unverified_probe_is_not_infeasible(ts4, monkeypatch):
+    """A probe that solves but never verifies (forced here at alpha = 3) moves the bisection up."""
+    from control_design import synthesis
+
+    real = synthesis.verify_design
+
+    def fails_at_3(ts, options, P, K):
+        v = real(ts, options, P, K)
+        return replace(v, verified=False, failures=("forced",)) if options.alpha == 3.0 else v
+
+    monkeypatch.setattr(synthesis, "verify_design", fails_at_3)
+    seen = []
+    d = max_alpha(ts4, DesignOptions(mu=10.0), progress=lambda a, outcome: seen.append((a, outcome)))
+    assert (3.0, "solved, not verified") in seen
+    assert all(o in ("verified", "verified after retry", "infeasible", "solved, not verified") for _, o in seen)
+    assert d.options.alpha > 5.0 and d.verification.verified
+    assert any("not verified at alpha = 3" in n for n in d.notes)

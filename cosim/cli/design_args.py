@@ -18,13 +18,13 @@ from cosim.cli.validate import load_params, number_in, parse_x0
 
 def make_design(args, progress=print):
     """Solve and verify the design the parsed design options ask for; ``(design, seconds)``."""
+    Q, R = cost_weights(args)  # before cvxpy is imported: a bad weight is refused at once
     from control_design.conditions import DesignOptions
     from control_design.synthesis import max_alpha, solver_problem, synthesize
     from control_design.tsmodel import Region, build_ts_model
 
     params = load_params(args.params)
     check_design_options(args, params)  # fills the objective's defaults of --mu and the region first
-    Q, R = cost_weights(args)
     try:
         region = Region(args.delta_max, args.omega_max)
         options = DesignOptions(alpha=args.alpha, mu=None if args.mu == 0 else args.mu, x0=parse_x0(args.x0),
