@@ -1,8 +1,8 @@
 """``python -m bench``: every benchmark in turn."""
 
-from bench import cosim_throughput, end_to_end, memory, reach, synthesis, tolerances
+from bench import cosim_throughput, cost, end_to_end, memory, reach, synthesis, tolerances
 
-for name, module in (("synthesis", synthesis), ("reach", reach), ("tolerances", tolerances),
+for name, module in (("synthesis", synthesis), ("reach", reach), ("cost", cost), ("tolerances", tolerances),
                      ("cosim_throughput", cosim_throughput),
                      ("end_to_end", end_to_end), ("memory", memory)):
     print(f"\n=== {name} ===")
