@@ -87,7 +87,7 @@ def synthesize(ts: TSModel, options: DesignOptions, solver: str = DEFAULT_SOLVER
     """Solve the PDC LMIs for ``ts`` and ``options`` and return a verified design."""
     _check_x0_in_region(ts, options)
     notes: list[str] = []
-    levels: list[float] = []  # cost objective: the levels (J units) the failed attempts reached
+    centred = False  # cost objective: the centred retry is made once, after the first stalled attempt
     for name, scaling, margin_b, note in _attempts(ts, options, solver):
         if note:
             notes.append(note)
@@ -102,24 +102,25 @@ def synthesize(ts: TSModel, options: DesignOptions, solver: str = DEFAULT_SOLVER
             raise InfeasibleError(f"infeasible for these options ({options.describe()}) "
                                   f"with structure {ts.structure}")
         notes.append(f"{name}: {status}" + (f", margin {margin:.3g}" if margin is not None else ""))
-        if lp.level is not None and lp.level.value is not None and np.isfinite(lp.level.value):
-            levels.append(float(lp.level.value) * lp.cost_scale)
-    if levels:  # cost: centre the answer below a slightly relaxed level, as a phase-I problem
-        cap = CENTRE_RELAX * max(levels)
-        notes.append(f"retried {solver} centred, cost level <= {cap:.6g}")
-        t = time.perf_counter()
-        lp = lmi.build_problem(ts, options, lmi.default_scaling(ts, options), level_cap=cap)
-        build = time.perf_counter() - t
-        status, margin, solve = solve_problem(lp, solver)
-        design = _accept(ts, options, lp, solver, status, margin, build, solve, notes)
-        if design is not None:
-            return design
-        notes.append(f"{solver}: {status}" + (f", margin {margin:.3g}" if margin is not None else ""))
+        level = lp.level.value if lp.level is not None else None
+        if not centred and level is not None and np.isfinite(level):
+            # centre the answer below a slightly relaxed level, as a phase-I problem
+            centred = True
+            cap = CENTRE_RELAX * float(level) * lp.cost_scale
+            notes.append(f"retried {name} centred, cost level <= {cap:.6g}")
+            t = time.perf_counter()
+            lp = lmi.build_problem(ts, options, scaling, hard_margin=margin_b, level_cap=cap)
+            build = time.perf_counter() - t
+            status, margin, solve = solve_problem(lp, name)
+            design = _accept(ts, options, lp, name, status, margin, build, solve, notes)
+            if design is not None:
+                return design
+            notes.append(f"{name}: {status}" + (f", margin {margin:.3g}" if margin is not None else ""))
     raise SolverFailure("no solver found a verified design for these options "
                         f"({options.describe()}): " + "; ".join(notes))
 
 
-#: Cost objective, last retry: the level cap, relative to the highest level a failed attempt reached.
+#: Cost objective, centred retry: the level cap, relative to the level a stalled attempt reached.
 CENTRE_RELAX = 1.02
 
 #: Relative slack the rescaling repair leaves on the bound it fixes (well above float rounding).
