@@ -26,7 +26,7 @@ import numpy as np
 from bench.common import table, write
 from control_design.conditions import DesignOptions
 from control_design.design import Design, save_design
-from control_design.errors import DesignError
+from control_design.errors import DesignError, InfeasibleError
 from control_design.sampling import sampled_vertex_radius
 from control_design.scenario import (
     COST_DELTA_MAX,
@@ -101,8 +101,10 @@ def evaluate(row, out_dir: Path | None = None, index: int = 0) -> dict:
     t = time.perf_counter()
     try:
         d = synthesize(ts, DesignOptions(alpha=alpha, mu=mu, objective=objective, Q=Q, R=R))
-    except DesignError as e:
-        return {**rec, "error": str(e).split(":")[0]}
+    except InfeasibleError:
+        return {**rec, "error": "infeasible"}
+    except DesignError:
+        return {**rec, "error": "no verified design"}
     rec["solve_s"] = time.perf_counter() - t
     rec["J_bound"] = d.verification.cost_bound
     rec["sampled_radius"] = sampled_vertex_radius(ts.A, ts.B, d.K, PAPER_STEP, 0)
