@@ -78,6 +78,11 @@ class TSModel:
         """True when x is in the operating region (where the model is exact)."""
         return self.region.contains(x)
 
+    def vertex_sets(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """(A (r, 6, 6), B (6, 1)) of every parameter corner the conditions must hold on: here
+        the nominal plant only (``control_design.uncertain`` adds the corners of a box)."""
+        return ((self.A, self.B),)
+
     def vector_field(self, x, u: float) -> np.ndarray:
         """Σⱼ wⱼ(z)(Aⱼ x + B u), shape (6,)."""
         x = np.asarray(x, dtype=float)
