@@ -71,8 +71,9 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling) -> LMIP
     S = scaling.S
     Si = np.linalg.inv(S)
     t_s = 1.0 / scaling.w
-    A = [t_s * Si @ Aj @ S for Aj in ts.A]
-    B = t_s * scaling.u_s * Si @ ts.B
+    # one (A, B) set per parameter corner (the nominal plant alone unless a box is given)
+    sets = [([t_s * Si @ Aj @ S for Aj in As], t_s * scaling.u_s * Si @ Bs) for As, Bs in ts.vertex_sets()]
+    A, B = sets[0]
     r, n = len(A), 6
     I = np.eye(n)
 
@@ -87,16 +88,18 @@ def build_problem(ts: TSModel, options: DesignOptions, scaling: Scaling) -> LMIP
 
     cons = [X >> 1e-6 * I, X << X_CAP * I, s <= SMARGIN_CAP]
     labels = []
-    for i, j, term in pair_conditions(r, options.relaxed, Y):
-        cons.append(term << -s * I)
-        labels.append(f"stability ({i + 1},{j + 1})")
+    for c, (A, B) in enumerate(sets):  # Y reads A, B of this corner
+        corner = f" corner {c + 1}" if len(sets) > 1 else ""
+        for i, j, term in pair_conditions(r, options.relaxed, Y):
+            cons.append(term << -s * I)
+            labels.append(f"stability ({i + 1},{j + 1}){corner}")
 
-    if options.pole_radius is not None:
-        rho = options.pole_radius * t_s
-        for i, j in pair_terms(r, relaxed=False):
-            AX = A[i] @ X + B @ M[j] if i == j else 0.5 * (A[i] @ X + B @ M[j] + A[j] @ X + B @ M[i])
-            cons.append(cp.bmat([[-rho * X, AX], [AX.T, -rho * X]]) << -s * np.eye(2 * n))
-            labels.append(f"pole disk ({i + 1},{j + 1})")
+        if options.pole_radius is not None:
+            rho = options.pole_radius * t_s
+            for i, j in pair_terms(r, relaxed=False):
+                AX = A[i] @ X + B @ M[j] if i == j else 0.5 * (A[i] @ X + B @ M[j] + A[j] @ X + B @ M[i])
+                cons.append(cp.bmat([[-rho * X, AX], [AX.T, -rho * X]]) << -s * np.eye(2 * n))
+                labels.append(f"pole disk ({i + 1},{j + 1}){corner}")
 
     x0 = Si @ np.asarray(options.x0)
     if options.mu is not None or options.contain_region:

@@ -45,31 +45,34 @@ def verify_design(ts: TSModel, options: DesignOptions, P: np.ndarray, K: np.ndar
         return Verification(False, float("inf"), 0, failures=("P is not positive definite",))
     Li = np.linalg.inv(L)
     X = Li.T @ Li
-    B = ts.B
     r = ts.n_rules
-    Acl = [[ts.A[i] + B @ K[j : j + 1] for j in range(r)] for i in range(r)]
+    sets = ts.vertex_sets()  # one (A, B) set per parameter corner; the nominal plant alone by default
 
     def H(i, j):
         return Acl[i][j].T @ P + P @ Acl[i][j] + 2.0 * options.alpha * P
 
     n_lmis = 1  # P > 0
     max_eig = -np.inf
-    for _, _, term in pair_conditions(r, options.relaxed, H):
-        N = Li @ term @ Li.T
-        max_eig = max(max_eig, float(np.linalg.eigvalsh(0.5 * (N + N.T)).max()))
-        n_lmis += 1
-    if not max_eig < 0.0:
-        failures.append(f"stability LMI violated: largest eigenvalue {max_eig:.3g} 1/s")
-
-    max_pole = None
-    if options.pole_radius is not None:
-        max_pole = 0.0
-        for i, j in pair_terms(r, relaxed=False):
-            Ac = Acl[i][i] if i == j else 0.5 * (Acl[i][j] + Acl[j][i])
-            max_pole = max(max_pole, float(np.linalg.norm(L.T @ Ac @ Li.T, 2)))
+    max_pole = 0.0 if options.pole_radius is not None else None
+    worst = None  # the corner of the largest stability eigenvalue
+    for c, (A, B) in enumerate(sets):
+        Acl = [[A[i] + B @ K[j : j + 1] for j in range(r)] for i in range(r)]
+        for _, _, term in pair_conditions(r, options.relaxed, H):
+            N = Li @ term @ Li.T
+            eig = float(np.linalg.eigvalsh(0.5 * (N + N.T)).max())
+            if eig > max_eig:
+                max_eig, worst = eig, c
             n_lmis += 1
-        if not max_pole < options.pole_radius:
-            failures.append(f"pole disk violated: {max_pole:.4g} >= {options.pole_radius:g} 1/s")
+        if options.pole_radius is not None:
+            for i, j in pair_terms(r, relaxed=False):
+                Ac = Acl[i][i] if i == j else 0.5 * (Acl[i][j] + Acl[j][i])
+                max_pole = max(max_pole, float(np.linalg.norm(L.T @ Ac @ Li.T, 2)))
+                n_lmis += 1
+    if not max_eig < 0.0:
+        at = f" (parameter corner {worst + 1} of {len(sets)})" if len(sets) > 1 else ""
+        failures.append(f"stability LMI violated: largest eigenvalue {max_eig:.3g} 1/s{at}")
+    if options.pole_radius is not None and not max_pole < options.pole_radius:
+        failures.append(f"pole disk violated: {max_pole:.4g} >= {options.pole_radius:g} 1/s")
 
     x0 = np.asarray(options.x0)
     x0_level = max_u = region_use = None
