@@ -17,6 +17,7 @@ from atomicio.files import atomic_write_text
 from control_design.conditions import DesignOptions
 from control_design.errors import DesignError
 from control_design.tsmodel import Region, TSModel, build_ts_model
+from control_design.uncertain import UncertainTSModel, box_of, build_uncertain_model, uncertain_to_dict
 from control_design.verify import Verification, verify_design
 from plant_fmu.model import ArmParams
 
@@ -66,6 +67,8 @@ def design_to_dict(d: Design) -> dict:
         "closed_loop_radius": d.closed_loop_radius,
         "verification": d.verification.to_dict(),
         "notes": list(d.notes),
+        # the parameter box the certificate covers (absent: the nominal plant only)
+        **({"uncertain": uncertain_to_dict(ts)} if isinstance(ts, UncertainTSModel) else {}),
     }
 
 
@@ -91,6 +94,8 @@ def load_design(path: str | Path) -> Design:
         if data.get("format") != FORMAT:
             raise ValueError(f"format is {data.get('format')!r}, expected {FORMAT!r}")
         ts = build_ts_model(ArmParams.from_dict(data["params"]), data["structure"], Region(**data["region"]))
+        if data.get("uncertain") is not None:  # every corner of the box is re-verified below
+            ts = build_uncertain_model(ts.params, ts.structure, ts.region, box_of(data["params"], data["uncertain"]))
         opts = dict(data["options"])
         opts["x0"] = tuple(float(v) for v in opts["x0"])
         options = DesignOptions(**opts)
