@@ -31,6 +31,10 @@ def make_design(args, progress=print):
                                 contain_region=args.contain_region)
         t = time.perf_counter()
         ts = build_ts_model(params, args.structure, region)
+        if getattr(args, "uncertain", None):  # the rules × the corners of the parameter box
+            from control_design.uncertain import build_uncertain_model, parse_uncertain
+
+            ts = build_uncertain_model(params, args.structure, region, parse_uncertain(args.uncertain, params))
     except ValueError as e:
         raise CLIError(str(e)) from None
     problem = solver_problem(args.solver)
@@ -81,6 +85,9 @@ def add_design_arguments(p: argparse.ArgumentParser) -> None:
                    help="region bound on the gearbox deflection |theta_m - theta_g| in rad (default 2*pi)")
     g.add_argument("--omega-max", type=float, default=scenario.DEFAULT_OMEGA_MAX,
                    help=f"region bound on the motor speed |omega_m| in rad/s (default {scenario.DEFAULT_OMEGA_MAX:g})")
+    g.add_argument("--uncertain", metavar="NAME=PCT%,...",
+                   help="certify every plant of a parameter box, e.g. J_arm=20%%,K_arm=20%% (+/- percent of the "
+                   "nominal value; needs --structure reduced4): one P over the rules x the box corners")
     g.add_argument("--params", help="JSON file of plant parameters (name: value, SI units) overriding defaults")
     g.add_argument("--solver", default=scenario.DEFAULT_SOLVER,
                    help=f"cvxpy SDP solver (default {scenario.DEFAULT_SOLVER}; SCS for comparison)")
