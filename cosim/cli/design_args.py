@@ -35,6 +35,8 @@ def make_design(args, progress=print):
             from control_design.uncertain import build_uncertain_model, parse_uncertain
 
             ts = build_uncertain_model(params, args.structure, region, parse_uncertain(args.uncertain, params))
+            box = ", ".join(f"{n} +/-{100 * r:.3g} %" for n, r in ts.box.spreads)
+            progress(f"certifying the parameter box {box} ({ts.n_corners} corners x {ts.n_rules} rules)")
     except ValueError as e:
         raise CLIError(str(e)) from None
     problem = solver_problem(args.solver)
