@@ -96,7 +96,8 @@ def main(argv=None) -> int:
     ap.add_argument("--uncertain", default=DEFAULT_UNCERTAIN, help=f"box of the robust design ({DEFAULT_UNCERTAIN})")
     ap.add_argument("--mu", type=float, default=DEFAULT_ROBUST_MU, help="input bound of the robust design (N.m)")
     ap.add_argument("--alpha", type=float, default=DEFAULT_ROBUST_ALPHA,
-                    help=f"decay rate of the robust design (default {DEFAULT_ROBUST_ALPHA:g}; 0 = the largest, by bisection)")
+                    help=f"decay rate of the robust design (default {DEFAULT_ROBUST_ALPHA:g}; "
+                    "0 = the largest, by bisection)")
     ap.add_argument("--skip-sensitivity", action="store_true")
     args = ap.parse_args(argv)
 
