@@ -109,7 +109,7 @@ class ParameterBox:
             q, q_lo, q_hi = getattr(p, name), lo, hi
             if name in INVERSE:
                 q, q_lo, q_hi = 1.0 / q, 1.0 / lo, 1.0 / hi
-            t = (q - q_lo) / (q_hi - q_lo)
+            t = (q - q_lo) / (q_hi - q_lo) if q_hi != q_lo else 0.0  # a nominal 0 stays 0 over the box
             lam = np.outer(lam, [1.0 - t, t]).ravel()
         return lam
 

@@ -30,9 +30,12 @@ OPTIONS = DesignOptions(alpha=1.0, mu=5.0)
 
 
 @pytest.fixture(scope="module")
-def robust():
-    ts = build_uncertain_model(P0, "reduced4", None, parse_uncertain(BOX, P0))
-    return synthesize(ts, OPTIONS)
+def robust(tmp_path_factory):
+    """The module's one robust solve, made as a user makes it (``cosim design --uncertain``) and read back."""
+    path = tmp_path_factory.mktemp("robust") / "design.json"
+    assert main(["design", "--structure", "reduced4", "--uncertain", BOX, "--alpha", str(OPTIONS.alpha),
+                 "--mu", str(OPTIONS.mu), "--out", str(path)]) == 0
+    return load_design(path)
 
 
 def random_state(rng, region: Region) -> np.ndarray:
@@ -168,6 +171,7 @@ def test_nominal_design_fails_on_the_box_and_its_V_grows_on_a_corner_plant(robus
 # --- the design file ------------------------------------------------------------------------------
 
 def test_design_file_round_trip_and_box_edit(robust, tmp_path):
+    assert robust.ts.box == parse_uncertain(BOX, P0) and robust.options == OPTIONS
     path = tmp_path / "robust.json"
     save_design(robust, path)
     data = json.loads(path.read_text())
