@@ -54,7 +54,7 @@ def verify_design(ts: TSModel, options: DesignOptions, P: np.ndarray, K: np.ndar
     n_lmis = 1  # P > 0
     max_eig = -np.inf
     max_pole = 0.0 if options.pole_radius is not None else None
-    worst = None  # the corner of the largest stability eigenvalue
+    worst = 0  # the corner of the largest stability eigenvalue
     for c, (A, B) in enumerate(sets):
         Acl = [[A[i] + B @ K[j : j + 1] for j in range(r)] for i in range(r)]
         for _, _, term in pair_conditions(r, options.relaxed, H):
