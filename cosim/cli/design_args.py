@@ -32,6 +32,12 @@ def make_design(args, progress=print):
                                 contain_region=args.contain_region, objective=args.objective, Q=Q, R=R)
         t = time.perf_counter()
         ts = build_ts_model(params, args.structure, region)
+        if getattr(args, "uncertain", None):  # the rules × the corners of the parameter box
+            from control_design.uncertain import build_uncertain_model, parse_uncertain
+
+            ts = build_uncertain_model(params, args.structure, region, parse_uncertain(args.uncertain, params))
+            box = ", ".join(f"{n} +/-{100 * r:.3g} %" for n, r in ts.box.spreads)
+            progress(f"certifying the parameter box {box} ({ts.n_corners} corners x {ts.n_rules} rules)")
     except ValueError as e:
         raise CLIError(str(e)) from None
     problem = solver_problem(args.solver)
@@ -124,6 +130,9 @@ def add_design_arguments(p: argparse.ArgumentParser) -> None:
                    f"preset ({', '.join(scenario.COST_Q_PRESETS)}; default fast = "
                    f"{','.join(f'{q:g}' for q in scenario.DEFAULT_COST_Q)})")
     g.add_argument("--R", type=float, help=f"cost: input weight per (N.m)^2 (default {scenario.DEFAULT_COST_R:g})")
+    g.add_argument("--uncertain", metavar="NAME=PCT%,...",
+                   help="certify every plant of a parameter box, e.g. J_arm=20%%,K_arm=20%% (+/- percent of the "
+                   "nominal value; needs --structure reduced4): one P over the rules x the box corners")
     g.add_argument("--params", help="JSON file of plant parameters (name: value, SI units) overriding defaults")
     g.add_argument("--solver", default=scenario.DEFAULT_SOLVER,
                    help=f"cvxpy SDP solver (default {scenario.DEFAULT_SOLVER}; SCS for comparison)")
