@@ -40,8 +40,11 @@ ALLOWED = {
     "cosim.check": ({"atomicio", "cosim.master"}, {"fmpy", "numpy"}),
     "cosim.analysis": ({"atomicio", "cosim.master", "control_design", "plant_fmu", "controller_fmu"},
                        {"numpy", "scipy", "matplotlib"}),
+    # campaigns: cases on worker processes or a Dask cluster, a SQLite store, Parquet and plots
+    "cosim.campaign": ({"atomicio", "plant_fmu", "controller_fmu", "control_design", "cosim.master", "cosim.build",
+                        "cosim.analysis"}, {"numpy", "scipy", "matplotlib", "fmpy", "pyarrow", "distributed"}),
     "cosim.cli": (RUNTIME | {"atomicio", "control_design", "cosim.master", "cosim.build", "cosim.check",
-                             "cosim.analysis"}, {"fmpy", "numpy"}),
+                             "cosim.analysis", "cosim.campaign"}, {"fmpy", "numpy"}),
     "cosim": ({"cosim.cli"}, set()),  # cosim/__init__.py and __main__.py
 }
 

@@ -1,6 +1,7 @@
-"""``python -m cosim {design,build,run,check,compare,simulate} …``: the parser and the small commands.
+"""``python -m cosim {design,build,run,check,compare,simulate,sweep,optimize} …``: the parser and the small commands.
 
-``run`` and ``compare`` have modules of their own (:mod:`cosim.cli.run`, :mod:`cosim.cli.compare`).
+``run``, ``compare``, ``sweep`` and ``optimize`` have modules of their own (:mod:`cosim.cli.run`,
+:mod:`cosim.cli.compare`, :mod:`cosim.cli.sweep`).
 Every expected failure (bad parameters, infeasible options, bad files) ends with one ``error:``
 line on stderr and exit status 2, never a traceback. Heavy packages (fmpy, cvxpy) are imported
 by the command that needs them, not at start-up.
@@ -15,7 +16,7 @@ import sys
 
 from control_design.scenario import PAPER_T_END
 from cosim.build.metadata import PROJECT, project_version
-from cosim.cli import compare, run, validate
+from cosim.cli import compare, run, sweep, validate
 from cosim.cli.design_args import add_design_arguments, design_from_args, fmu_folder_lock, make_design
 from cosim.cli.errors import EXIT_USAGE, CLIError
 
@@ -241,6 +242,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_positive_int, default=1, metavar="N",
                    help="check N FMUs at once in parallel worker processes (default 1); output keeps the order given")
     p.set_defaults(func=cmd_check)
+
+    sweep.add_parsers(sub)
     return parser
 
 

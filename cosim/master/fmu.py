@@ -317,6 +317,11 @@ class Component:
     def reset(self) -> None:
         self.call("reset", self.slave.reset)
 
+    @property
+    def instantiated(self) -> bool:
+        """Whether fmi2Instantiate made the instance (and :meth:`free` has not freed it)."""
+        return self._instantiated
+
     def terminate(self) -> None:
         self.call("terminate", self.slave.terminate)
 

@@ -117,7 +117,7 @@ class _Unit:
 def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel", t0: float = 0.0,
         start_values: dict[str, dict] | None = None, schedule: Schedule | None = None,
         progress=None, sink=None, workdir: str | None = None, keep_rows: bool = True,
-        native: bool = True) -> Result:
+        native: bool = True, components: dict[str, Component] | None = None) -> Result:
     """Co-simulate ``system`` from t0 to t_end with communication step ``step`` (s).
 
     ``start_values`` (component → {variable: value}) are set in initialization mode after
@@ -132,16 +132,21 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     When every component is a native FMU and there is no schedule, the macro steps run in a
     compiled routine (:mod:`cosim.master.fastloop`: the same calls, rows and errors, in
     blocks of steps); ``native=False`` keeps them in Python.
+    ``components`` (name → a :class:`Component` of that component's FMU, loaded by the caller)
+    runs on these instead of loading the FMUs anew: each is instantiated if it is not, else reset
+    (fmi2Reset), and at the end terminated but not freed; the system's FMUs are not re-inspected
+    (the caller checked them once) and the values are checked against the components' variables.
+    A worker running many cases so loads each FMU once (:mod:`cosim.campaign.worker`).
     """
     if ordering not in ORDERINGS:
         raise SystemError_(f"unknown ordering {ordering!r}; use one of {', '.join(ORDERINGS)}")
     if not (math.isfinite(step) and step > 0 and math.isfinite(t_end) and t_end > t0):
         raise SystemError_(f"need step > 0 and t_end > t0, got step={step!r}, t_end={t_end!r}")
-    problems = check_system(system)
+    problems = check_system(system) if components is None else []
     values = {c: dict(v) for c, v in system.parameters.items()}
     for comp, vals in (start_values or {}).items():
         values.setdefault(comp, {}).update(vals)
-    problems += _check_values(system, values, schedule)
+    problems += _check_values(system, values, schedule, components)
     if problems:
         raise SystemError_("cannot run this system:\n  " + "\n  ".join(problems))
 
@@ -153,6 +158,14 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     wall = time.perf_counter()
     try:
         for name, path in system.components.items():
+            if components is not None:  # the caller's, loaded once: a fresh instance state
+                comp = components[name]
+                units.append(_Unit(name, comp, system))
+                if comp.instantiated:
+                    comp.reset()
+                else:
+                    comp.instantiate()
+                continue
             comp = Component(path, name, workdir=workdir)
             units.append(_Unit(name, comp, system))
             comp.instantiate()
@@ -237,7 +250,7 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
         result.error = str(e)
     finally:
         result.n_rows, result.last_row = done, (list(last) if done else None)
-        for u in units:
+        for u in units if components is None else ():  # the caller's are the caller's to free
             try:
                 u.comp.free()
             except Exception:  # noqa: BLE001 - a broken FMU must not hide the run's own error
@@ -248,7 +261,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     return result
 
 
-def _check_values(system: System, values: dict, schedule: Schedule | None) -> list[str]:
+def _check_values(system: System, values: dict, schedule: Schedule | None,
+                  components: dict[str, Component] | None = None) -> list[str]:
     from cosim.master.system import describe_fmu
 
     problems = []
@@ -257,8 +271,12 @@ def _check_values(system: System, values: dict, schedule: Schedule | None) -> li
         if comp not in system.components:
             problems.append(f"{comp}.{var}: no component named {comp!r} (have {', '.join(system.components)})")
             continue
-        md, _ = describe_fmu(system.components[comp])
-        if md is not None and var not in {v.name for v in md.modelVariables}:
+        if components is not None:
+            names = components[comp].variables
+        else:
+            md, _ = describe_fmu(system.components[comp])
+            names = {v.name for v in md.modelVariables} if md is not None else {var}
+        if var not in names:
             problems.append(f"{comp}.{var}: {system.components[comp].name} has no variable {var!r}")
     return problems
 
