@@ -11,6 +11,7 @@ worker dies is retried by the scheduler and recorded as failed when it keeps kil
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import json
 import math
@@ -51,7 +52,7 @@ class LocalExecutor:
     def _new_pool(self) -> ProcessPoolExecutor:
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=_context(),
                                          initializer=_ignore_sigint, initargs=(self.config,))
         return self._pool
 
@@ -103,6 +104,15 @@ class LocalExecutor:
             self._pool = None
 
 
+def _context():
+    """forkserver: workers forked from a clean server process (no threads of the parent, e.g. a Dask
+    client's, are inherited) that has imported the worker's modules once, so a pool made again after a
+    worker died starts at once."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["cosim.campaign.worker", "cosim.master.loop", "numpy"])
+    return ctx
+
+
 def _died(case: Case) -> dict:
     return {"id": case.id, "status": "failed", "certified": None, "wall_time_s": None,
             "error": "the worker process died running this case (a crashed FMU or a killed process); "
@@ -136,8 +146,7 @@ class DaskExecutor:
         from distributed import Client
 
         blobs = {Path(p).name: Path(p).read_bytes() for p in [config.plant, *config.controllers.values()]}
-        self.config = WorkerConfig(config.plant, config.controllers, config.design, config.design_options,
-                                   config.redesign, blobs)
+        self.config = dataclasses.replace(config, blobs=blobs)
         try:
             self.client = Client(cluster if cluster is not None else address, timeout=f"{timeout_s}s")
         except (OSError, TimeoutError) as e:
@@ -211,14 +220,15 @@ def _structures(spec: Spec) -> list[str]:
     return [spec.design.get("structure", DEFAULT_STRUCTURE)]
 
 
-def prepare(spec: Spec, out: Path, say=print, structures: list[str] | None = None) -> WorkerConfig:
+def prepare(spec: Spec, out: Path, say=print, structures: list[str] | None = None,
+            fmus: Path | None = None) -> WorkerConfig:
     """The worker config of a spec: the fixed design (``DIR/design.json``, made once) and the FMUs
-    (``DIR/fmus/``, built once: the plant and one controller per structure, native or pythonfmu)."""
-    from atomicio.files import atomic_write_text
+    (``fmus``, default ``DIR/fmus/``, built once: the plant and one controller per structure, native
+    or pythonfmu; a folder may be shared by campaigns: each controller FMU serves any design of its
+    structure, the design it was built from is kept beside it)."""
+    from atomicio.files import atomic_write_text, locked
     from control_design.design import load_design
     from cosim.build import BuildError
-    from cosim.build.native import build_c_controller, build_c_plant
-    from cosim.build.pythonfmus import build_controller, build_plant
     from cosim.campaign.worker import make_design
 
     out.mkdir(parents=True, exist_ok=True)
@@ -239,31 +249,50 @@ def prepare(spec: Spec, out: Path, say=print, structures: list[str] | None = Non
         except Exception as e:  # noqa: BLE001 - DesignError, infeasible: one line
             raise CampaignError(f"{spec.path}: [controller.design]: cannot design: {e}") from None
     atomic_write_text(design_path, json.dumps(design, indent=2) + "\n")
-    fmus = out / "fmus"
+    fmus = Path(fmus) if fmus is not None else out / "fmus"
     native = spec.fmus == "native"
     plant = fmus / ("ArmPlantC.fmu" if native else "ArmPlant.fmu")
-    controllers = {}
+    fmus.mkdir(parents=True, exist_ok=True)
     try:
-        if not (fmus / "ArmPlant.fmu").is_file():
-            build_plant(fmus)
-        if native and not plant.is_file():
-            say(f"building {plant.name} ...")
-            build_c_plant(fmus, python_fmu=fmus / "ArmPlant.fmu")
-        for structure in structures or _structures(spec):
-            folder = fmus / structure
-            seed_design = design if design["structure"] == structure else \
-                make_design(design["params"], {**spec.design, "structure": structure})
-            py = folder / "TSPDCController.fmu"
-            if not py.is_file():
-                build_controller(seed_design, folder)
-            target = folder / ("TSPDCControllerC.fmu" if native else "TSPDCController.fmu")
-            if native and not target.is_file():
-                say(f"building {structure}/{target.name} ...")
-                build_c_controller(seed_design, folder, python_fmu=py)
-            controllers[structure] = str(target)
+        with locked(fmus, f"the FMU folder {fmus}", wait_s=300.0):
+            controllers, built_in = _build(spec, design, fmus, native, structures or _structures(spec), say)
     except BuildError as e:
         raise CampaignError(f"cannot build the FMUs into {fmus}/: {e}") from None
-    return WorkerConfig(str(plant), controllers, design=design, design_options=spec.design, redesign=spec.redesign)
+    return WorkerConfig(str(plant), controllers, design=design, design_options=spec.design, redesign=spec.redesign,
+                        built_in=built_in)
+
+
+def _build(spec: Spec, design: dict, fmus: Path, native: bool, structures: list[str], say):
+    """The FMUs missing in ``fmus``; ``(controller path by structure, whether the design's
+    controller FMU was built from ``design``)``."""
+    from atomicio.files import atomic_write_text
+    from cosim.build.native import build_c_controller, build_c_plant
+    from cosim.build.pythonfmus import build_controller, build_plant
+    from cosim.campaign.worker import make_design
+
+    plant = fmus / ("ArmPlantC.fmu" if native else "ArmPlant.fmu")
+    if not (fmus / "ArmPlant.fmu").is_file():
+        build_plant(fmus)
+    if native and not plant.is_file():
+        say(f"building {plant.name} ...")
+        build_c_plant(fmus, python_fmu=fmus / "ArmPlant.fmu")
+    controllers, built_in = {}, False
+    for structure in structures:
+        folder = fmus / structure
+        py = folder / "TSPDCController.fmu"
+        if not py.is_file():
+            seed_design = design if design["structure"] == structure else \
+                make_design(design["params"], {**spec.design, "structure": structure})
+            build_controller(seed_design, folder)
+            atomic_write_text(folder / "design.json", json.dumps(seed_design, indent=2) + "\n")
+        target = folder / ("TSPDCControllerC.fmu" if native else "TSPDCController.fmu")
+        if native and not target.is_file():
+            say(f"building {structure}/{target.name} ...")
+            build_c_controller(json.loads((folder / "design.json").read_text()), folder, python_fmu=py)
+        controllers[structure] = str(target)
+        if structure == design["structure"]:
+            built_in = json.loads((folder / "design.json").read_text()) == design
+    return controllers, built_in
 
 
 @dataclass
@@ -286,7 +315,7 @@ def executor_for(config: WorkerConfig, spec: Spec, workers: int | None, schedule
         insecure = insecure or bool(ex.get("insecure", False))
         try:
             check_scheduler(scheduler, insecure)
-            return DaskExecutor(config, scheduler)
+            return DaskExecutor(config, scheduler, timeout_s=float(ex.get("timeout_s", 10.0)))
         except CampaignError as e:
             raise spec.error(("executor", "scheduler"), str(e).split(": ", 1)[1]) from None
     if scheduler is not None:
@@ -296,7 +325,8 @@ def executor_for(config: WorkerConfig, spec: Spec, workers: int | None, schedule
 
 
 def sweep(spec: Spec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
-          insecure: bool = False, say=print, progress: bool = True, executor=None) -> SweepOutcome:
+          insecure: bool = False, say=print, progress: bool = True, executor=None,
+          fmus: Path | None = None) -> SweepOutcome:
     """Run the spec's cases that ``out`` has no row of, committing them as they finish.
 
     Ctrl-C stops it: what finished is committed, the outcome says ``interrupted``. A spec changed
@@ -316,7 +346,7 @@ def sweep(spec: Spec, out: str | Path, *, workers: int | None = None, scheduler:
             return outcome
         own = executor is None
         if own:
-            config = prepare(spec, out, say)
+            config = prepare(spec, out, say, fmus=fmus)
             executor = executor_for(config, spec, workers, scheduler, insecure)
         bar = Progress(len(todo), enabled=progress)
         buffer: list[dict] = []

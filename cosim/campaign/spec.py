@@ -272,7 +272,7 @@ def parse_spec(data: dict, text: str, path: Path, fmus: str | None = None) -> Sp
     peak_max = _number(crit.get("peak_torque_max_Nm", math.inf), ("criteria", "peak_torque_max_Nm"), err,
                        lo=0.0, hi=math.inf)
     executor = _table(data, ("executor",), err)
-    _known(executor, ("executor",), {"scheduler", "workers", "insecure"}, err)
+    _known(executor, ("executor",), {"scheduler", "workers", "insecure", "timeout_s"}, err)
     return Spec(path=path, text=text, data=data, digest=canonical_digest(data, kind), t_end=t_end, steps=steps,
                 orderings=orderings, seed=seed, draws=draws, parameters=tuple(parameters), initial=tuple(initial),
                 schedules=schedules, theta_ref=theta_ref, fmus=kind, design_file=design_file, design=design,

@@ -15,6 +15,7 @@ gives a row with its error; the FMUs are then loaded afresh for the next case.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import math
 import os
@@ -42,6 +43,8 @@ class WorkerConfig:
     design: dict | None = None
     design_options: dict = field(default_factory=dict)
     redesign: bool = False
+    #: the controller FMU of the design's structure was built from ``design`` (its start values)
+    built_in: bool = False
     blobs: dict[str, bytes] | None = None
 
     @property
@@ -78,18 +81,17 @@ def make_design(params: dict[str, float], options: dict) -> dict:
     return design_to_dict(synthesize(build_ts_model(ArmParams(**params), structure, region), opts, solver=solver))
 
 
-def case_metrics(case: Case, columns: list[str], rows: list[list[float]]) -> dict:
+def case_metrics(case: Case, columns: list[str], rows) -> dict:
     """Settling time (2 % band, after the last set-point change, s), peak |τ_in| (N·m), final arm
-    error (rad) and the fraction of the steps with the premises in the designed region."""
+    error (rad) and the fraction of the steps with the premises in the designed region, from the
+    rows (array-like, shape (n, len(columns)))."""
     import numpy as np
 
     from cosim.analysis.metrics import settling_time
 
+    a = np.asarray(rows, dtype=float)
     ia, it, ir = (columns.index(c) for c in STATE_COLUMNS)
-    t = np.fromiter((r[0] for r in rows), float, len(rows))
-    theta = np.fromiter((r[ia] for r in rows), float, len(rows))
-    tau = np.fromiter((r[it] for r in rows), float, len(rows))
-    region = np.fromiter((r[ir] for r in rows), float, len(rows))
+    t, theta, tau, region = a[:, 0], a[:, ia], a[:, it], a[:, ir]
     times = np.array([s[0] for s in case.setpoints])
     refs = np.array([s[1] for s in case.setpoints])
     ref = refs[np.searchsorted(times, t + 1e-12, side="right") - 1]
@@ -132,6 +134,9 @@ class Worker:
         self._controllers: dict = {}
         self._systems: dict = {}
         self._trace = os.environ.get("COSIM_CAMPAIGN_TRACE")
+        self._last_values: tuple[dict, dict] | None = None
+        #: the native pair: fmi2Reset restores their start values
+        self.native = self._paths["plant"].name == "ArmPlantC.fmu"
 
     def _materialize(self, config: WorkerConfig) -> dict[str, Path]:
         """Role → FMU path: the config's paths, or its bytes written once into the worker's folder."""
@@ -180,6 +185,13 @@ class Worker:
         self._drop()
         shutil.rmtree(self._tmp, ignore_errors=True)
 
+
+    def _values(self, design: dict) -> dict[str, float]:
+        """design_values of ``design``, kept for the next case of the same design."""
+        if self._last_values is None or self._last_values[0] is not design:
+            self._last_values = (design, design_values(design))
+        return dict(self._last_values[1])
+
     def _log(self, what: str, case: Case) -> None:
         if self._trace:
             fd = os.open(self._trace, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
@@ -191,10 +203,26 @@ class Worker:
     def run(self, case: Case, design: dict | None = None, trajectory: bool = False) -> dict:
         """Run one case; its row (id, metrics, certified, status, error, wall time). ``design``
         overrides the config's (an optimizer's candidate); ``trajectory`` adds the rows and columns."""
-        from cosim.master.loop import Schedule, run
-
         self._log("start", case)
         wall = time.perf_counter()
+        # No cyclic collection over a case: its ~10^5 row objects are freed by reference counting
+        # when it ends, and a collection meanwhile would scan them all (~20 % of a native case).
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            row = self._run(case, design, trajectory)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        row["wall_time_s"] = time.perf_counter() - wall
+        self._log("done", case)
+        return row
+
+    def _run(self, case: Case, design: dict | None, trajectory: bool) -> dict:
+        import numpy as np
+
+        from cosim.master.loop import Schedule, run
+
         row = {"id": case.id, "status": "failed", "error": None, "settling_time_s": None, "peak_torque_Nm": None,
                "final_error_rad": None, "in_region_fraction": None, "certified": None}
         try:
@@ -202,29 +230,31 @@ class Worker:
                 design = make_design(case.params, self.config.design_options) if self.config.redesign \
                     else self.config.design
             system, comps = self._components(design["structure"])
-            start = {"plant": {**case.params, **case.initial}, "controller": design_values(design)}
+            # after fmi2Reset a native controller holds the design it was built from (its start values)
+            built_in = design is self.config.design and self.config.built_in and self.native
+            start = {"plant": {**case.params, **case.initial}, "controller": {} if built_in else self._values(design)}
             schedule = None
             if len(case.setpoints) == 1:  # a constant set-point: a start value (the native loop runs)
                 start["controller"]["theta_ref"] = case.setpoints[0][1]
             else:
                 schedule = Schedule(tuple(r[0] for r in case.setpoints), ("controller.theta_ref",),
                                     tuple((r[1],) for r in case.setpoints))
+            blocks: list = []
             result = run(system, case.t_end, case.step, case.ordering, start_values=start, schedule=schedule,
-                         components=comps)
+                         components=comps, blocks=blocks)
             if result.error:
                 row["error"] = result.error
                 self._drop()
             else:
-                row.update(case_metrics(case, result.columns, result.rows), status="ok")
+                rows = np.concatenate(blocks)
+                row.update(case_metrics(case, result.columns, rows), status="ok")
                 row["certified"] = certified(design, case)
                 row["loop_time_s"] = result.loop_time_s
                 if trajectory:
-                    row["columns"], row["rows"] = result.columns, result.rows
+                    row["columns"], row["rows"] = result.columns, rows.tolist()
         except Exception as e:  # noqa: BLE001 - a failing case is a row with its error; the sweep goes on
             row["error"] = f"{type(e).__name__}: {e}".splitlines()[0] if str(e) else type(e).__name__
             self._drop()
-        row["wall_time_s"] = time.perf_counter() - wall
-        self._log("done", case)
         return row
 
 

@@ -34,6 +34,8 @@ def _common(p) -> None:
     p.add_argument("--insecure", action="store_true",
                    help="allow a remote scheduler without TLS (tcp:// to a host other than this one)")
     p.add_argument("--python-fmus", action="store_true", help="run the pythonfmu pair instead of the native C pair")
+    p.add_argument("--fmus", metavar="FOLDER", help="where the FMUs are built once and kept (default DIR/fmus; "
+                   "campaigns may share one)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, only the summary")
 
 
@@ -72,21 +74,27 @@ def cmd_sweep(args) -> int:
     try:
         spec = _spec(args)
         outcome = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler, insecure=args.insecure,
-                        say=say, progress=not args.quiet)
+                        say=say, progress=not args.quiet, fmus=_fmus(args))
         if outcome.interrupted:
             print(f"interrupted: {outcome.skipped + outcome.ran} of {outcome.total} cases are in {args.out}/"
                   f"campaign.sqlite; run the same command to resume", file=sys.stderr)
             return 130
         say(f"{outcome.total} cases: {outcome.skipped} already done, {outcome.ran} run now "
             f"({outcome.failed} failed) in {outcome.wall_s:.1f} s")
-        names = write_sweep_report(spec, Path(args.out), plots=not args.no_plots)
+        names = write_sweep_report(spec, Path(args.out), plots=not args.no_plots, fmus=_fmus(args))
         say(f"wrote {', '.join(f'{args.out}/{n}' for n in names)}")
     except CampaignError as e:
         raise CLIError(str(e)) from None
     return 0
 
 
-def write_sweep_report(spec, out: Path, plots: bool = True) -> list[str]:
+def _fmus(args) -> Path | None:
+    if args.fmus is None:
+        return None
+    return validate.writable_folder("--fmus", args.fmus)
+
+
+def write_sweep_report(spec, out: Path, plots: bool = True, fmus: Path | None = None) -> list[str]:
     """The report of ``out`` (the worst case that ran is re-run in this process for its trajectory)."""
     from cosim.campaign import report
     from cosim.campaign.executors import prepare
@@ -105,7 +113,7 @@ def write_sweep_report(spec, out: Path, plots: bool = True) -> list[str]:
     if plots and ran:
         worst = report.worst(ran, 1)[0]
         case = next(c for c in make_cases(spec) if c.id == worst["id"])
-        worker = Worker(prepare(spec, out, say=lambda *a: None))
+        worker = Worker(prepare(spec, out, say=lambda *a: None, fmus=fmus))
         try:
             again = worker.run(case, trajectory=True)
         finally:
@@ -125,7 +133,7 @@ def cmd_optimize(args) -> int:
     try:
         spec = _spec(args)
         summary = optimize(spec, Path(args.out), workers=args.workers, scheduler=args.scheduler,
-                           insecure=args.insecure, say=say)
+                           insecure=args.insecure, say=say, fmus=_fmus(args))
     except CampaignError as e:
         raise CLIError(str(e)) from None
     say(summary)

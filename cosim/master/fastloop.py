@@ -274,8 +274,9 @@ class Stepper:
             what = f"doStep at t = {self.t0 + k * self.h:g} s"
         u.comp.judge_raw(what, function, status, log_n)
 
-    def blocks(self, n_steps: int):
-        """The rows of steps 0 … n_steps-1 (lists of floats), in lists of up to :data:`BLOCK`.
+    def blocks(self, n_steps: int, arrays: bool = False):
+        """The rows of steps 0 … n_steps-1 (lists of floats), in lists of up to :data:`BLOCK`
+        (``arrays``: as float64 arrays of shape (≤ BLOCK, width) instead).
 
         A call that stopped the routine is judged by :meth:`judge`: when it raised (``error``, the
         FMUError class), the rows completed before its step are yielded and then it is raised;
@@ -295,7 +296,7 @@ class Stepper:
                     failure = e
                     break
                 c0 = op + 1
-            yield block[:k - kb].tolist()
+            yield block[:k - kb].copy() if arrays else block[:k - kb].tolist()
             if failure is not None:
                 raise failure
         self.values_of(self.units)

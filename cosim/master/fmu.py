@@ -159,6 +159,7 @@ class Component:
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
         self._instantiated = False
+        self._raw_fns: dict[str, ctypes._CFuncPtr] = {}  # by function name: a master re-binding per run reuses them
 
     # -- calls, each raising FMUError with the FMU's own words on a non-OK status ----------------
     def call(self, what: str, fn, *args, **kwargs):
@@ -196,8 +197,11 @@ class Component:
         # library: the GIL stays held over the call, so an FMU that runs Python (pythonfmu)
         # re-enters it instead of re-acquiring it (~0.4 us of a 1.3 us getReal), and a C FMU
         # runs as it would. A master calling from one thread loses nothing by it.
-        fn = ctypes.PyDLL(self.slave.dll._name, handle=self.slave.dll._handle)[function]
-        fn.restype = ctypes.c_int
+        fn = self._raw_fns.get(function)
+        if fn is None:
+            fn = ctypes.PyDLL(self.slave.dll._name, handle=self.slave.dll._handle)[function]
+            fn.restype = ctypes.c_int
+            self._raw_fns[function] = fn
         return fn
 
     def reader(self, vrs, typ: str = "Real"):

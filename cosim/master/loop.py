@@ -117,7 +117,8 @@ class _Unit:
 def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel", t0: float = 0.0,
         start_values: dict[str, dict] | None = None, schedule: Schedule | None = None,
         progress=None, sink=None, workdir: str | None = None, keep_rows: bool = True,
-        native: bool = True, components: dict[str, Component] | None = None) -> Result:
+        native: bool = True, components: dict[str, Component] | None = None,
+        blocks: list | None = None) -> Result:
     """Co-simulate ``system`` from t0 to t_end with communication step ``step`` (s).
 
     ``start_values`` (component → {variable: value}) are set in initialization mode after
@@ -137,7 +138,12 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
     (fmi2Reset), and at the end terminated but not freed; the system's FMUs are not re-inspected
     (the caller checked them once) and the values are checked against the components' variables.
     A worker running many cases so loads each FMU once (:mod:`cosim.campaign.worker`).
+    ``blocks`` (a list, with no ``sink`` and no ``progress``) receives the rows as float64 arrays
+    instead, one per block of steps (shape (n, len(columns)), the final row last as a block of
+    one), and ``Result.rows`` stays empty: no Python list per row for a caller that wants arrays.
     """
+    if blocks is not None and (sink is not None or progress):
+        raise SystemError_("blocks= takes the rows without a sink or progress")
     if ordering not in ORDERINGS:
         raise SystemError_(f"unknown ordering {ordering!r}; use one of {', '.join(ORDERINGS)}")
     if not (math.isfinite(step) and step > 0 and math.isfinite(t_end) and t_end > t0):
@@ -180,7 +186,7 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
         if sink is not None:
             sink.header(result.columns)
         last_report = loop_start = time.perf_counter()
-        append = result.rows.append if keep_rows else None
+        append = result.rows.append if keep_rows and blocks is None else None
         sink_row = sink.row if sink is not None else None
         step_all = _step_jacobi if ordering == "jacobi" else _step_gauss_seidel
         # The rows are many small lists that live until the end: pausing the cyclic garbage
@@ -213,7 +219,14 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
                 yield (row,)
 
         try:
-            for rows in fast.blocks(n_steps) if fast is not None else python_blocks():
+            for rows in fast.blocks(n_steps, arrays=True) if fast is not None and blocks is not None \
+                    else fast.blocks(n_steps) if fast is not None else python_blocks():
+                if blocks is not None:  # arrays for the caller: no per-row work
+                    if len(rows):
+                        rows = rows if isinstance(rows, np.ndarray) else np.array(rows, dtype=float)
+                        blocks.append(rows)
+                        last, done = rows[-1].tolist(), done + len(rows)
+                    continue
                 if sink_row is None and not progress:  # nothing to do per row: the block at once
                     if rows:
                         last, done = rows[-1], done + len(rows)
@@ -242,6 +255,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
         done += 1
         if append is not None:
             append(final)
+        if blocks is not None:
+            blocks.append(np.array([final], dtype=float))
         if sink is not None:
             sink.row(final)
         for u in units:

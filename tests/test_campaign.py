@@ -1,0 +1,290 @@
+"""Campaigns (cosim sweep): spec errors with key and line, results equal to separate master runs,
+resume after SIGKILL and Ctrl-C, failing cases, a changed spec refused, Dask's LocalCluster.
+
+The native FMU pair is built once for the module (``fmus``) and shared by every campaign folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from control_design.design import design_to_dict
+from cosim.campaign.spec import CampaignError, line_of, make_cases, read_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def design_file(tmp_path_factory, default_design) -> Path:
+    path = tmp_path_factory.mktemp("design") / "design.json"
+    path.write_text(json.dumps(design_to_dict(default_design)))
+    return path
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory, design_file) -> Path:
+    """The native pair (and the default design's controller FMU), built once for the module."""
+    from cosim.campaign.executors import prepare
+
+    folder = tmp_path_factory.mktemp("campaign_fmus")
+    spec = _spec(tmp_path_factory.mktemp("seed"), design_file)
+    prepare(spec, tmp_path_factory.mktemp("seed_out"), say=lambda *a: None, fmus=folder)
+    return folder
+
+
+def _spec(folder: Path, design_file: Path, body: str = "", sweep: str = "cases = 4\nt_end = 1.0\nseed = 3"):
+    path = folder / "spec.toml"
+    path.write_text(f"[sweep]\n{sweep}\n\n[controller]\ndesign = \"{design_file}\"\n\n{body}")
+    return read_spec(path)
+
+
+def _write(folder: Path, text: str) -> Path:
+    path = folder / "spec.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("text, key, line, words", [
+    ("[sweep]\ncases = 2\n\n[parameters]\nJ_arm = { percent = 10 }\nJ_foo = { percent = 10 }\n",
+     "parameters.J_foo", 6, "unknown plant parameter"),
+    ("[sweep]\ncases = 2\n\n[parameters]\nd_gb = { percent = 150 }\n", "parameters.d_gb", 5, "non-physical"),
+    ("[parameters]\nK_arm = { values = [] }\n", "parameters.K_arm.values", 2, "empty variation"),
+    ("[parameters]\n\n[parameters.k_gb1]\nrange = [3.0, 1.0]\n", "parameters.k_gb1.range", 4, "empty variation"),
+    ("[sweep]\nstep = []\n", "sweep.step", 2, "empty variation"),
+    ("[sweep]\nseed = 1\ncasess = 3\n", "sweep.casess", 3, "unknown key"),
+    ("[controller.design]\nalpha = -1.0\n", "controller.design.alpha", 2, "alpha must be >= 0"),
+])
+def test_spec_errors_name_the_key_and_its_line(tmp_path, text, key, line, words):
+    with pytest.raises(CampaignError) as e:
+        read_spec(_write(tmp_path, text))
+    msg = str(e.value)
+    assert f"line {line}: {key}:" in msg and words in msg and "\n" not in msg
+
+
+def test_line_of_finds_keys_in_headers_and_inline_tables():
+    text = '[sweep]\nseed = 1\n[parameters]\n"J_arm" = { percent = 5 }\n[parameters.K_arm]\npercent = 3\n'
+    assert line_of(text, ("sweep", "seed")) == 2
+    assert line_of(text, ("parameters", "J_arm", "percent")) == 4
+    assert line_of(text, ("parameters", "K_arm", "percent")) == 6
+    assert line_of(text, ("parameters", "K_arm")) == 5
+
+
+def test_cases_are_deterministic_and_ids_stable(tmp_path, design_file):
+    body = "[parameters]\nall = { percent = 20 }\nJ_arm = { percent = 10, sample = \"grid\", points = 2 }\n"
+    a = make_cases(_spec(tmp_path, design_file, body))
+    b = make_cases(_spec(tmp_path, design_file, body))
+    assert [c.id for c in a] == [c.id for c in b] and len(a) == 8 and len({c.id for c in a}) == 8
+    assert {round(c.params["J_arm"], 12) for c in a} == {round(13e-3 * 0.9, 12), round(13e-3 * 1.1, 12)}
+    for c in a:  # every other parameter drawn within +-20 % of its nominal
+        assert 0.8 * 20.0 <= c.params["k_gb1"] <= 1.2 * 20.0
+    c = make_cases(_spec(tmp_path, design_file, body, sweep="cases = 4\nt_end = 1.0\nseed = 4"))
+    assert {x.id for x in c}.isdisjoint({x.id for x in a})
+
+
+def _reference_run(fmus: Path, case) -> dict:
+    """The case as a separate cosim.master.loop.run: fresh FMU instances, the Python loop (not the
+    compiled one), its rows as lists, figures from cosim.analysis.metrics.summarize."""
+    import numpy as np
+
+    from cosim.analysis.metrics import summarize
+    from cosim.master.loop import run
+    from cosim.master.system import System, connect_by_name
+
+    comps = {"controller": fmus / "paper16" / "TSPDCControllerC.fmu", "plant": fmus / "ArmPlantC.fmu"}
+    system = System(comps, connect_by_name(comps))
+    r = run(system, case.t_end, case.step, case.ordering, native=False,
+            start_values={"plant": {**case.params, **case.initial}, "controller": {"theta_ref": case.theta_ref}})
+    assert r.error is None
+    s = summarize(r.column("time"), r.column("plant.theta_arm"), r.column("plant.omega_arm"),
+                  r.column("controller.tau_in"), case.theta_ref)
+    s["in_region_fraction"] = float(np.mean(r.column("controller.in_region")[:-1]))
+    return s
+
+
+def test_sweep_equals_separate_runs_and_resumes_nothing(tmp_path, fmus, design_file):
+    from cosim.campaign.executors import sweep
+    from cosim.campaign.store import read_rows
+
+    spec = _spec(tmp_path, design_file, "[parameters]\nall = { percent = 20 }\n")
+    out = tmp_path / "out"
+    first = sweep(spec, out, workers=2, progress=False, say=lambda *a: None, fmus=fmus)
+    assert (first.total, first.ran, first.failed) == (4, 4, 0)
+    rows = {r["id"]: r for r in read_rows(out)}
+    for case in make_cases(spec):
+        ref = _reference_run(fmus, case)
+        row = rows[case.id]
+        assert row["status"] == "ok" and json.loads(row["inputs"])["params"] == case.params
+        assert row["settling_time_s"] == ref["settling_time_s"]
+        assert row["peak_torque_Nm"] == ref["peak_torque_Nm"]
+        assert row["final_error_rad"] == ref["final_arm_error_rad"]
+        assert row["in_region_fraction"] == pytest.approx(ref["in_region_fraction"], abs=1e-15)
+    again = sweep(spec, out, workers=2, progress=False, say=lambda *a: None, fmus=fmus)
+    assert (again.skipped, again.ran) == (4, 0)
+
+
+def test_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path, fmus, design_file):
+    from cosim.campaign.executors import sweep
+    from cosim.campaign.store import read_rows
+
+    # Jacobi: the one-step-delay loop of the default design diverges at these steps, the plant's doStep fails
+    spec = _spec(tmp_path, design_file, "",
+                 sweep='t_end = 1.0\nstep = [1e-3, 2e-3]\nordering = ["gauss-seidel", "jacobi"]')
+    out = tmp_path / "out"
+    outcome = sweep(spec, out, workers=1, progress=False, say=lambda *a: None, fmus=fmus)
+    rows = {(r["step"], r["ordering"]): r for r in read_rows(out)}
+    assert outcome.ran == 4 and outcome.failed == 2
+    for step in (1e-3, 2e-3):
+        bad = rows[(step, "jacobi")]
+        assert bad["status"] == "failed" and "doStep" in bad["error"] and "integration failed" in bad["error"]
+    # the case after a failure (one worker, case order) ran on FMUs loaded afresh: a separate run's result
+    after = next(c for c in make_cases(spec) if (c.step, c.ordering) == (2e-3, "gauss-seidel"))
+    assert rows[(2e-3, "gauss-seidel")]["status"] == "ok"
+    assert rows[(2e-3, "gauss-seidel")]["settling_time_s"] == _reference_run(fmus, after)["settling_time_s"]
+
+
+def test_changed_spec_is_refused_and_cli_writes_the_report(tmp_path, fmus, design_file, capsys):
+    from cosim.cli.main import main
+
+    _spec(tmp_path, design_file, "[parameters]\nJ_arm = { values = [0.012, 0.014] }\n", sweep="t_end = 1.0")
+    out = tmp_path / "out"
+    args = ["sweep", str(tmp_path / "spec.toml"), "--out", str(out), "--fmus", str(fmus), "--quiet", "--workers", "1"]
+    assert main(args) == 0
+    assert {"cases.csv", "cases.parquet", "report.md", "histograms.png", "worst_trajectory.png"} <= \
+        {p.name for p in out.iterdir()}
+    import pyarrow.parquet as pq
+
+    assert pq.read_table(out / "cases.parquet").num_rows == 2
+    assert "pass rate: 2/2" in (out / "report.md").read_text()
+    (tmp_path / "spec.toml").write_text((tmp_path / "spec.toml").read_text().replace("0.014", "0.015"))
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "another spec" in err and len(err.strip().splitlines()) == 1
+
+
+def test_resume_after_sigkill_of_a_worker_and_ctrl_c(tmp_path, fmus, design_file):
+    """A worker killed mid-sweep: its case is run again, nothing else twice; Ctrl-C then stops the
+    sweep with what finished committed, and the resumed sweep runs only the missing cases."""
+    from cosim.campaign.store import read_rows
+
+    _spec(tmp_path, design_file, "[parameters]\nall = { percent = 20 }\n",
+          sweep="cases = 40\nt_end = 3.0\nstep = 2e-4")
+    out, trace = tmp_path / "out", tmp_path / "trace.txt"
+    args = [sys.executable, "-m", "cosim", "sweep", str(tmp_path / "spec.toml"), "--out", str(out),
+            "--fmus", str(fmus), "--workers", "2", "--no-plots"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COSIM_CAMPAIGN_TRACE": str(trace)}
+
+    def lines():
+        return [ln.split() for ln in trace.read_text().splitlines()] if trace.exists() else []
+
+    def wait_for(n_done: int, proc) -> None:
+        deadline = time.monotonic() + 60
+        while sum(w == "done" for _, w, _ in lines()) < n_done:
+            assert proc.poll() is None and time.monotonic() < deadline, "the sweep did not get that far"
+            time.sleep(0.02)
+
+    proc = subprocess.Popen(args, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(4, proc)
+        running = {}
+        for pid, what, cid in lines():
+            running[pid] = cid if what == "start" else None
+        victim = next(pid for pid, cid in running.items() if cid is not None)
+        os.kill(int(victim), signal.SIGKILL)
+        killed_case = running[victim]
+        wait_for(16, proc)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and "run the same command to resume" in err
+    before = lines()
+    kept = {r["id"] for r in read_rows(out)}
+    assert 10 <= len(kept) < 40
+    done = [cid for _, what, cid in before if what == "done"]
+    assert len(done) == len(set(done)), "a case finished twice in one sweep"
+    assert killed_case in done, "the killed worker's case was not run again"
+
+    r = subprocess.run(args, env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    resumed = [cid for _, what, cid in lines()[len(before):] if what == "start"]
+    assert not set(resumed) & kept, "the resumed sweep ran a case that was committed"
+    assert len(resumed) == len(set(resumed)) == 40 - len(kept)
+    rows = read_rows(out)
+    assert len(rows) == 40 and all(r["status"] == "ok" for r in rows)
+
+
+def test_local_cluster_equals_local_run(tmp_path, fmus, design_file):
+    from distributed import LocalCluster
+
+    from cosim.campaign.executors import DaskExecutor, prepare, sweep
+    from cosim.campaign.store import read_rows
+    from cosim.campaign.worker import Worker
+
+    spec = _spec(tmp_path, design_file, "[parameters]\nall = { percent = 20 }\n")
+    dask_out = tmp_path / "dask"
+    config = prepare(spec, dask_out, say=lambda *a: None, fmus=fmus)
+    worker = Worker(config)  # the local executor's worker, in this process
+    try:
+        local = {c.id: worker.run(c) for c in make_cases(spec)}
+    finally:
+        worker.close()
+    with LocalCluster(n_workers=2, processes=True, host="127.0.0.1", threads_per_worker=1,
+                      dashboard_address=None) as cluster:
+        executor = DaskExecutor(config, cluster=cluster)
+        try:
+            assert executor.workers == 2
+            outcome = sweep(spec, dask_out, progress=False, executor=executor)
+        finally:
+            executor.close()
+    assert outcome.ran == 4
+    keys = ("settling_time_s", "peak_torque_Nm", "final_error_rad", "in_region_fraction", "status")
+    a = {i: tuple(r[k] for k in keys) for i, r in local.items()}
+    b = {r["id"]: tuple(r[k] for k in keys) for r in read_rows(dask_out)}
+    assert a == b and all(math.isfinite(v[0]) for v in a.values())
+
+
+def test_remote_scheduler_without_tls_is_refused_and_unreachable_named(tmp_path, fmus, design_file):
+    from cosim.campaign.executors import check_scheduler
+    from cosim.cli.main import main
+
+    with pytest.raises(CampaignError, match="without TLS"):
+        check_scheduler("tcp://10.1.2.3:8786", insecure=False)
+    check_scheduler("tcp://10.1.2.3:8786", insecure=True)
+    check_scheduler("tcp://127.0.0.1:8786", insecure=False)
+    check_scheduler("tls://sched.example.org:8786", insecure=False)
+    _spec(tmp_path, design_file, "[executor]\nscheduler = \"tcp://127.0.0.1:9\"\ntimeout_s = 1.0\n",
+          sweep="t_end = 0.1")
+    assert main(["sweep", str(tmp_path / "spec.toml"), "--out", str(tmp_path / "o1"), "--fmus", str(fmus),
+                 "--scheduler", "tcp://10.1.2.3:8786", "--quiet"]) == 2
+    t = time.monotonic()
+    with pytest.raises(CampaignError) as e:
+        from cosim.campaign.executors import sweep
+
+        sweep(read_spec(tmp_path / "spec.toml"), tmp_path / "o2", progress=False, say=lambda *a: None, fmus=fmus)
+    assert "line 8: executor.scheduler:" in str(e.value) and "cannot reach" in str(e.value)
+    assert time.monotonic() - t < 30
+
+
+def test_docs_example_parses_and_runs(tmp_path, fmus, default_design):
+    from cosim.campaign.executors import sweep
+
+    spec = read_spec(ROOT / "docs" / "examples" / "sweep.toml")
+    cases = make_cases(spec)
+    assert len(cases) == 16 and spec.design == {"alpha": 3.0, "mu": 10.0}
+    out = tmp_path / "out"
+    out.mkdir()
+    # the example's design options are the defaults: give it the default design instead of solving again
+    (out / "design.json").write_text(json.dumps(design_to_dict(default_design)))
+    outcome = sweep(spec, out, workers=2, progress=False, say=lambda *a: None, fmus=fmus)
+    assert outcome.ran == 16 and outcome.failed == 0
