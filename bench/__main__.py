@@ -1,9 +1,9 @@
 """``python -m bench``: every benchmark in turn."""
 
-from bench import cosim_throughput, end_to_end, memory, reach, synthesis, tolerances
+from bench import campaign, cosim_throughput, end_to_end, memory, reach, synthesis, tolerances
 
 for name, module in (("synthesis", synthesis), ("reach", reach), ("tolerances", tolerances),
                      ("cosim_throughput", cosim_throughput),
-                     ("end_to_end", end_to_end), ("memory", memory)):
+                     ("end_to_end", end_to_end), ("memory", memory), ("campaign", campaign)):
     print(f"\n=== {name} ===")
     module.main([])

@@ -29,10 +29,12 @@ from urllib.parse import urlsplit
 
 from cosim.campaign import store as store_mod
 from cosim.campaign.spec import CampaignError, Case, Spec, make_cases
-from cosim.campaign.worker import WorkerConfig, init_process, run_in_process, run_with
+from cosim.campaign.worker import WorkerConfig, init_process, run_chunk, run_in_process
 
 #: Cases in flight per worker (enough to keep each busy while its results travel back).
 IN_FLIGHT_PER_WORKER = 4
+#: The most cases in one Dask task.
+MAX_CHUNK = 16
 
 
 def _ignore_sigint(config: WorkerConfig) -> None:
@@ -155,27 +157,31 @@ class DaskExecutor:
         self._config_future = self.client.scatter(self.config, broadcast=True, hash=False)
 
     def run(self, cases: list[Case], design: dict | None = None, trajectory: bool = False):
+        """Yield the rows as tasks finish. A task runs a chunk of cases (a task costs the scheduler a
+        few ms: a chunk of ~8 per worker round keeps that small beside the simulations)."""
         from distributed import as_completed
 
-        queue = deque(cases)
+        size = max(1, min(MAX_CHUNK, len(cases) // (self.workers * 8)))
+        queue = deque(cases[k:k + size] for k in range(0, len(cases), size))
         futures = {}
-        limit = max(64, self.workers * 16)
+        limit = max(16, self.workers * 4)
         ac = as_completed()
         while queue or futures:
             while queue and len(futures) < limit:
-                case = queue.popleft()
-                f = self.client.submit(run_with, self._config_future, case, design, trajectory, pure=False)
-                futures[f.key] = case
+                chunk = queue.popleft()
+                f = self.client.submit(run_chunk, self._config_future, chunk, design, trajectory, pure=False)
+                futures[f.key] = chunk
                 ac.add(f)
             f = next(ac)
-            case = futures.pop(f.key)
+            chunk = futures.pop(f.key)
             try:
-                yield f.result()
-            except Exception as e:  # noqa: BLE001 - KilledWorker and the like: the case failed, the sweep goes on
+                rows = f.result()
+            except Exception as e:  # noqa: BLE001 - KilledWorker and the like: the cases failed, the sweep goes on
                 if "Scheduler" in type(e).__name__ or isinstance(e, (OSError, TimeoutError)):
                     raise CampaignError(f"lost the scheduler: {e}".splitlines()[0]) from None
-                yield {"id": case.id, "status": "failed", "certified": None, "wall_time_s": None,
-                       "error": f"{type(e).__name__}: {e}".splitlines()[0]}
+                rows = [{"id": case.id, "status": "failed", "certified": None, "wall_time_s": None,
+                         "error": f"{type(e).__name__}: {e}".splitlines()[0]} for case in chunk]
+            yield from rows
 
     def map(self, fn, items):
         """A map-like callable on the cluster (scipy's ``workers=``)."""
@@ -267,7 +273,7 @@ def _build(spec: Spec, design: dict, fmus: Path, native: bool, structures: list[
     controller FMU was built from ``design``)``."""
     from atomicio.files import atomic_write_text
     from cosim.build.native import build_c_controller, build_c_plant
-    from cosim.build.pythonfmus import build_controller, build_plant
+    from cosim.build.pythonfmus import build_controller, build_plant, bundled_design
     from cosim.campaign.worker import make_design
 
     plant = fmus / ("ArmPlantC.fmu" if native else "ArmPlant.fmu")
@@ -285,13 +291,16 @@ def _build(spec: Spec, design: dict, fmus: Path, native: bool, structures: list[
                 make_design(design["params"], {**spec.design, "structure": structure})
             build_controller(seed_design, folder)
             atomic_write_text(folder / "design.json", json.dumps(seed_design, indent=2) + "\n")
+        # the design the controller FMUs were built from: kept beside them, else the one bundled in the FMU
+        built_from = json.loads((folder / "design.json").read_text()) if (folder / "design.json").is_file() \
+            else bundled_design(py)
         target = folder / ("TSPDCControllerC.fmu" if native else "TSPDCController.fmu")
         if native and not target.is_file():
             say(f"building {structure}/{target.name} ...")
-            build_c_controller(json.loads((folder / "design.json").read_text()), folder, python_fmu=py)
+            build_c_controller(built_from, folder, python_fmu=py)
         controllers[structure] = str(target)
         if structure == design["structure"]:
-            built_in = json.loads((folder / "design.json").read_text()) == design
+            built_in = built_from == design
     return controllers, built_in
 
 

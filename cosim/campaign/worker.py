@@ -283,3 +283,9 @@ def run_with(config: WorkerConfig, case: Case, design: dict | None = None, traje
             _WORKER.close()
         _WORKER = Worker(config)
     return _WORKER.run(case, design, trajectory)
+
+
+def run_chunk(config: WorkerConfig, cases: list[Case], design: dict | None = None,
+              trajectory: bool = False) -> list[dict]:
+    """:func:`run_with` for each of ``cases``, in order: a Dask task of several cases."""
+    return [run_with(config, case, design, trajectory) for case in cases]
