@@ -288,3 +288,38 @@ def test_docs_example_parses_and_runs(tmp_path, fmus, default_design):
     (out / "design.json").write_text(json.dumps(design_to_dict(default_design)))
     outcome = sweep(spec, out, workers=2, progress=False, say=lambda *a: None, fmus=fmus)
     assert outcome.ran == 16 and outcome.failed == 0
+
+
+def test_optimize_writes_a_verified_best_design_and_the_held_out_comparison(tmp_path, fmus):
+    from control_design.design import load_design
+    from cosim.campaign.optimize import Objective, cost, split
+    from cosim.campaign.worker import Worker, init_process
+    from cosim.cli.main import main
+
+    path = _write(tmp_path, "[sweep]\ncases = 4\nseed = 5\nt_end = 1.0\n\n[parameters]\nall = { percent = 10 }\n\n"
+                  "[controller.design]\nstructure = \"reduced4\"\n\n[criteria]\npeak_torque_max_Nm = 10.0\n\n"
+                  "[optimize]\nbounds = { alpha = [2.0, 4.0] }\nholdout = 0.5\npopsize = 1\nmaxiter = 1\nseed = 1\n")
+    # (popsize 1 of 1 variable: scipy's smallest population, 5; one generation more: 10 designs in all)
+    out = tmp_path / "out"
+    assert main(["optimize", str(path), "--out", str(out), "--fmus", str(fmus), "--workers", "2", "--quiet"]) == 0
+    summary = json.loads((out / "optimize.json").read_text())
+    best = load_design(out / "best_design.json")  # re-verified
+    assert best.ts.structure == "reduced4" and 2.0 <= best.options.alpha <= 4.0
+    assert (out / "convergence.png").stat().st_size > 0 and summary["generations"] >= 1
+    # the tuning cost, evaluated again here in-process, is the one the workers reported for the best
+    spec = read_spec(path)
+    tuning, held = split(make_cases(spec), 0.5, 1)
+    assert len(tuning) == len(held) == 2
+    from cosim.campaign.executors import prepare
+
+    config = prepare(spec, out, say=lambda *a: None, structures=["reduced4"], fmus=fmus)
+    init_process(config)
+    objective = Objective(dict(spec.design), ("alpha",), ("reduced4",), config.design["params"], tuple(tuning),
+                          spec.t_end, 10.0)
+    assert objective([best.options.alpha]) == pytest.approx(summary["tuning_cost_s"], abs=1e-12)
+    worker = Worker(config)
+    try:
+        default = cost([worker.run(c) for c in held], spec.t_end, 10.0)
+    finally:
+        worker.close()
+    assert default == pytest.approx(summary["held_out"]["default_cost_s"], abs=1e-12)

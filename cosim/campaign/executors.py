@@ -29,7 +29,7 @@ from urllib.parse import urlsplit
 
 from cosim.campaign import store as store_mod
 from cosim.campaign.spec import CampaignError, Case, Spec, make_cases
-from cosim.campaign.worker import WorkerConfig, init_process, run_chunk, run_in_process
+from cosim.campaign.worker import WorkerConfig, call_with, init_process, run_chunk, run_in_process
 
 #: Cases in flight per worker (enough to keep each busy while its results travel back).
 IN_FLIGHT_PER_WORKER = 4
@@ -46,15 +46,16 @@ def _ignore_sigint(config: WorkerConfig) -> None:
 class LocalExecutor:
     """``workers`` local worker processes (default: the CPUs this process may use)."""
 
-    def __init__(self, config: WorkerConfig, workers: int | None = None):
+    def __init__(self, config: WorkerConfig, workers: int | None = None, designs: bool = False):
         self.config = config
         self.workers = workers or len(os.sched_getaffinity(0))
+        self.designs = designs or config.redesign  # the workers solve designs: cvxpy preloaded
         self._pool: ProcessPoolExecutor | None = None
 
     def _new_pool(self) -> ProcessPoolExecutor:
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=_context(),
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=_context(self.designs),
                                          initializer=_ignore_sigint, initargs=(self.config,))
         return self._pool
 
@@ -106,12 +107,14 @@ class LocalExecutor:
             self._pool = None
 
 
-def _context():
+def _context(designs: bool = False):
     """forkserver: workers forked from a clean server process (no threads of the parent, e.g. a Dask
     client's, are inherited) that has imported the worker's modules once, so a pool made again after a
-    worker died starts at once."""
+    worker died starts at once; with ``designs`` the synthesis (cvxpy: seconds to import) too, once for
+    all workers. The preload applies when this process starts its server, at its first pool."""
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["cosim.campaign.worker", "cosim.master.loop", "numpy"])
+    ctx.set_forkserver_preload(["cosim.campaign.worker", "cosim.master.loop", "numpy"]
+                               + (["control_design.synthesis"] if designs else []))
     return ctx
 
 
@@ -185,7 +188,8 @@ class DaskExecutor:
 
     def map(self, fn, items):
         """A map-like callable on the cluster (scipy's ``workers=``)."""
-        return self.client.gather(self.client.map(fn, list(items), pure=False))
+        futures = [self.client.submit(call_with, self._config_future, fn, item, pure=False) for item in items]
+        return self.client.gather(futures)
 
     def close(self) -> None:
         self.client.close()
@@ -316,7 +320,8 @@ class SweepOutcome:
     wall_s: float
 
 
-def executor_for(config: WorkerConfig, spec: Spec, workers: int | None, scheduler: str | None, insecure: bool):
+def executor_for(config: WorkerConfig, spec: Spec, workers: int | None, scheduler: str | None, insecure: bool,
+                 designs: bool = False):
     """The executor of the options (``--scheduler`` / [executor] scheduler, ``--workers``, ``--insecure``)."""
     ex = spec.executor
     if scheduler is None and "scheduler" in ex:
@@ -330,7 +335,7 @@ def executor_for(config: WorkerConfig, spec: Spec, workers: int | None, schedule
     if scheduler is not None:
         check_scheduler(scheduler, insecure)
         return DaskExecutor(config, scheduler)
-    return LocalExecutor(config, workers or ex.get("workers"))
+    return LocalExecutor(config, workers or ex.get("workers"), designs=designs)
 
 
 def sweep(spec: Spec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,

@@ -289,3 +289,19 @@ def run_chunk(config: WorkerConfig, cases: list[Case], design: dict | None = Non
               trajectory: bool = False) -> list[dict]:
     """:func:`run_with` for each of ``cases``, in order: a Dask task of several cases."""
     return [run_with(config, case, design, trajectory) for case in cases]
+
+
+def current_worker() -> Worker:
+    """This process's worker (a local pool's, or a Dask worker's after :func:`call_with`)."""
+    assert _WORKER is not None, "no campaign worker in this process"
+    return _WORKER
+
+
+def call_with(config: WorkerConfig, fn, item):
+    """``fn(item)`` in this process with its worker for ``config`` made first (a Dask task of a map)."""
+    global _WORKER
+    if _WORKER is None or _WORKER.config.key != config.key:
+        if _WORKER is not None:
+            _WORKER.close()
+        _WORKER = Worker(config)
+    return fn(item)
