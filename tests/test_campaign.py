@@ -277,8 +277,14 @@ def test_remote_scheduler_without_tls_is_refused_and_unreachable_named(tmp_path,
 
 
 def test_docs_example_parses_and_runs(tmp_path, fmus, default_design):
+    import re
+
     from cosim.campaign.executors import sweep
 
+    example = (ROOT / "docs" / "examples" / "sweep.toml").read_text()
+    section = (ROOT / "docs" / "cosim.md").read_text().split("## Campaigns", 1)[1]
+    shown = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    assert example.endswith(shown) and example[:-len(shown)].lstrip("#").strip(), "docs/cosim.md shows another spec"
     spec = read_spec(ROOT / "docs" / "examples" / "sweep.toml")
     cases = make_cases(spec)
     assert len(cases) == 16 and spec.design == {"alpha": 3.0, "mu": 10.0}
@@ -298,8 +304,8 @@ def test_optimize_writes_a_verified_best_design_and_the_held_out_comparison(tmp_
 
     path = _write(tmp_path, "[sweep]\ncases = 4\nseed = 5\nt_end = 1.0\n\n[parameters]\nall = { percent = 10 }\n\n"
                   "[controller.design]\nstructure = \"reduced4\"\n\n[criteria]\npeak_torque_max_Nm = 10.0\n\n"
-                  "[optimize]\nbounds = { alpha = [2.0, 4.0] }\nholdout = 0.5\npopsize = 1\nmaxiter = 1\nseed = 1\n")
-    # (popsize 1 of 1 variable: scipy's smallest population, 5; one generation more: 10 designs in all)
+                  "[optimize]\nbounds = { alpha = [2.0, 4.0] }\nholdout = 0.5\npopsize = 1\nmaxiter = 0\nseed = 1\n")
+    # (popsize 1 of 1 variable: scipy's smallest population, 5 designs; maxiter 0: that generation only)
     out = tmp_path / "out"
     assert main(["optimize", str(path), "--out", str(out), "--fmus", str(fmus), "--workers", "2", "--quiet"]) == 0
     summary = json.loads((out / "optimize.json").read_text())

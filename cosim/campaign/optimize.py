@@ -146,24 +146,19 @@ def optimize(spec: Spec, out: Path, *, workers: int | None = None, scheduler: st
                                             if len(settings["structures"]) > 1 else "")
         + f" over {len(tuning)} tuning cases ({len(held)} held out) on {executor.workers} workers ...")
 
-    values: dict[tuple, float] = {}
-
-    def progress(xk, convergence=0.0):
-        # with deferred updating the population's best is the best of every candidate evaluated so far
-        history.append(min(values.values()))
-
     def mapper(fn, xs):
-        xs = list(xs)
-        costs = executor.map(fn, xs)
-        for x, c in zip(xs, costs):
-            values[tuple(float(v) for v in x)] = c
+        """differential_evolution's ``workers``: one call per generation (the initial population
+        first), its candidates evaluated in parallel on the executor."""
+        costs = executor.map(fn, list(xs))
+        # with deferred updating the population's best is the best candidate evaluated so far
+        history.append(min([*history, *costs]))
         return costs
 
     try:
         res = differential_evolution(objective, bounds, popsize=int(settings["popsize"]),
                                      maxiter=int(settings["maxiter"]), seed=int(settings["seed"]),
                                      tol=float(settings["tol"]), polish=False, updating="deferred",
-                                     workers=mapper, callback=progress)
+                                     workers=mapper)
         best_options = objective.options(res.x)
         best = make_design(nominal, best_options)
         atomic_write_text(out / "best_design.json", json.dumps(best, indent=2) + "\n")
