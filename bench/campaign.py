@@ -17,6 +17,7 @@ is recorded: the figures are only as good as the machine was quiet.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import shutil
 import statistics
@@ -40,7 +41,7 @@ settling_max_s = 1.5
 """
 
 
-def _sweep(spec, out: Path, fmus: Path, design: Path, **kw) -> tuple[float, list[dict]]:
+def _sweep(spec, out: Path, fmus: Path, design: Path, **kw) -> tuple[float, float, list[dict]]:
     from cosim.campaign.executors import sweep
     from cosim.campaign.store import read_rows
 
@@ -50,7 +51,9 @@ def _sweep(spec, out: Path, fmus: Path, design: Path, **kw) -> tuple[float, list
     outcome = sweep(spec, out, progress=False, say=lambda *a: None, fmus=fmus, **kw)
     wall = time.perf_counter() - t
     assert outcome.ran == outcome.total, outcome
-    return wall, read_rows(out)
+    # the steady state: after the first case came back (workers started, FMUs loaded)
+    steady = (wall - outcome.first_row_s) / (outcome.ran - 1)
+    return wall, steady, read_rows(out)
 
 
 def main(argv=None) -> int:
@@ -98,42 +101,47 @@ def main(argv=None) -> int:
         worker.close()
 
         results = {}
-        w1, rows1 = _sweep(spec, tmp / "w1", tmp / "fmus", design, workers=1)
-        results["1 local worker"] = (w1, 1)
-        w2, rows2 = _sweep(spec, tmp / "w2", tmp / "fmus", design, workers=2)
-        results["2 local workers"] = (w2, 2)
+        w1, s1, rows1 = _sweep(spec, tmp / "w1", tmp / "fmus", design, workers=1)
+        results["1 local worker"] = (w1, 1, s1)
+        w2, s2, rows2 = _sweep(spec, tmp / "w2", tmp / "fmus", design, workers=2)
+        results["2 local workers"] = (w2, 2, s2)
         if not args.no_cluster:
             from distributed import LocalCluster
 
             t = time.perf_counter()
             with LocalCluster(n_workers=2, processes=True, host="127.0.0.1", threads_per_worker=1,
-                              dashboard_address=None) as cluster:
+                              dashboard_address=None, silence_logs=logging.CRITICAL) as cluster:
                 start = time.perf_counter() - t
                 ex = DaskExecutor(config, cluster=cluster)
                 try:
-                    wc, rowsc = _sweep(spec, tmp / "dask", tmp / "fmus", design, executor=ex)
+                    wc, sc, rowsc = _sweep(spec, tmp / "dask", tmp / "fmus", design, executor=ex)
                 finally:
                     ex.close()
-            results[f"2-worker LocalCluster (+{start:.1f} s cluster start)"] = (wc, 2)
+            results[f"2-worker LocalCluster (+{start:.1f} s cluster start)"] = (wc, 2, sc)
             same = {r["id"]: r["settling_time_s"] for r in rowsc} == {r["id"]: r["settling_time_s"] for r in rows2}
         else:
             same = None
     load1 = os.getloadavg()
     n = len(cases)
     lines = [[name, f"{wall:.2f}", f"{n / wall:.1f}", f"{1e3 * wall * k / n:.2f}",
-              f"{100 * (wall * k / n - sim) / sim:+.0f} %"] for name, (wall, k) in results.items()]
+              f"{100 * (wall * k / n - sim) / sim:+.0f} %", f"{1e3 * steady * k:.2f}",
+              f"{100 * (steady * k - sim) / sim:+.0f} %"] for name, (wall, k, steady) in results.items()]
     lines.append(["in-process worker (FMUs reused, no pool)", "-", f"{1 / in_worker:.1f}", f"{1e3 * in_worker:.2f}",
-                  f"{100 * (in_worker - sim) / sim:+.0f} %"])
+                  f"{100 * (in_worker - sim) / sim:+.0f} %", "-", "-"])
     lines.append(["in-process loop.run, rows as arrays: loop only", "-", "-", f"{1e3 * sim:.2f}",
-                  "(the simulation)"])
+                  "(the simulation)", "-", "-"])
     lines.append(["in-process loop.run, rows as lists: loop only / whole run", "-", "-",
-                  f"{1e3 * statistics.median(list_loops):.2f} / {1e3 * statistics.median(walls):.2f}", "-"])
+                  f"{1e3 * statistics.median(list_loops):.2f} / {1e3 * statistics.median(walls):.2f}", "-", "-", "-"])
     print(f"{n} cases, every plant parameter +-20 %, 3 s at h = 1 ms, native pair; design + FMU build before: "
           f"{setup:.1f} s (not counted)")
-    print(table(lines, ["executor", "wall [s]", "cases/s", "per case [ms]", "overhead vs simulation"]))
-    speedup = results["2 local workers"][0] and results["1 local worker"][0] / results["2 local workers"][0]
-    print(f"speed-up 1 -> 2 local workers: {speedup:.2f}x (target >= 1.7x); 2 local workers: {w2:.1f} s for {n} "
-          f"cases (target <= 20 s)")
+    print(table(lines, ["executor", "wall [s]", "cases/s", "per case [ms]", "overhead", "steady per case [ms]",
+                        "steady overhead"]))
+    print("per case = wall x workers / cases; steady = the same after the first case came back (pool and FMUs "
+          "started); overhead = per case vs the simulation")
+    speedup = results["1 local worker"][0] / results["2 local workers"][0]
+    steady_speedup = results["1 local worker"][2] / results["2 local workers"][2]
+    print(f"speed-up 1 -> 2 local workers: {speedup:.2f}x wall, {steady_speedup:.2f}x steady (target >= 1.7x); "
+          f"2 local workers: {w2:.1f} s for {n} cases (target <= 20 s)")
     if same is not None:
         print(f"LocalCluster settling times equal the local ones: {same}")
     settle = [r["settling_time_s"] for r in rows2 if r["status"] == "ok"]
@@ -145,7 +153,9 @@ def main(argv=None) -> int:
     write("campaign", {"cases": n, "setup_s": setup, "simulation_s": sim, "list_loop_s": statistics.median(list_loops),
                        "in_process_run_s": statistics.median(walls),
                        "in_worker_s": in_worker, "walls": {k: v[0] for k, v in results.items()},
-                       "speedup_1_to_2": speedup, "cluster_equal": same, "load": [load0, load1],
+                       "steady_per_case_s": {k: v[2] * v[1] for k, v in results.items()},
+                       "speedup_1_to_2": speedup, "steady_speedup_1_to_2": steady_speedup, "cluster_equal": same,
+                       "load": [load0, load1],
                        "table": {"settle_lt_1": sum(s < 1.0 for s in settle),
                                  "settle_lt_1_5": sum(s < 1.5 for s in settle),
                                  "worst_settling_s": max(settle), "worst_peak_Nm": max(peaks)}})

@@ -7,6 +7,7 @@ The native FMU pair is built once for the module (``fmus``) and shared by every 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import signal
@@ -240,7 +241,7 @@ def test_local_cluster_equals_local_run(tmp_path, fmus, design_file):
     finally:
         worker.close()
     with LocalCluster(n_workers=2, processes=True, host="127.0.0.1", threads_per_worker=1,
-                      dashboard_address=None) as cluster:
+                      dashboard_address=None, silence_logs=logging.CRITICAL) as cluster:
         executor = DaskExecutor(config, cluster=cluster)
         try:
             assert executor.workers == 2

@@ -310,7 +310,8 @@ def _build(spec: Spec, design: dict, fmus: Path, native: bool, structures: list[
 
 @dataclass
 class SweepOutcome:
-    """What a sweep did: cases in the spec, already finished before it, run by it, failed, interrupted."""
+    """What a sweep did: cases in the spec, already finished before it, run by it, failed, interrupted;
+    its wall time, and the part of it until the first case came back (workers started, FMUs loaded)."""
 
     total: int
     skipped: int
@@ -318,6 +319,7 @@ class SweepOutcome:
     failed: int
     interrupted: bool
     wall_s: float
+    first_row_s: float = math.nan
 
 
 def executor_for(config: WorkerConfig, spec: Spec, workers: int | None, scheduler: str | None, insecure: bool,
@@ -364,9 +366,11 @@ def sweep(spec: Spec, out: str | Path, *, workers: int | None = None, scheduler:
             executor = executor_for(config, spec, workers, scheduler, insecure)
         bar = Progress(len(todo), enabled=progress)
         buffer: list[dict] = []
-        last = time.perf_counter()
+        last = started = time.perf_counter()
         try:
             for row in executor.run(todo):
+                if not outcome.ran:
+                    outcome.first_row_s = time.perf_counter() - started
                 buffer.append(row)
                 outcome.ran += 1
                 outcome.failed += row["status"] != "ok"
