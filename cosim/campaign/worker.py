@@ -15,6 +15,7 @@ gives a row with its error; the FMUs are then loaded afresh for the next case.
 
 from __future__ import annotations
 
+import functools
 import gc
 import hashlib
 import math
@@ -28,7 +29,7 @@ from types import SimpleNamespace
 
 from cosim.campaign.spec import Case, design_inputs
 
-#: The design parameters of the controller FMUs (besides the plant parameters).
+#: The master's columns the figures of a case are computed from.
 STATE_COLUMNS = ("plant.theta_arm", "controller.tau_in", "controller.in_region")
 
 
@@ -47,7 +48,7 @@ class WorkerConfig:
     built_in: bool = False
     blobs: dict[str, bytes] | None = None
 
-    @property
+    @functools.cached_property
     def key(self) -> str:
         """Identifies the FMUs (a worker keeps the pair of the last key it ran)."""
         h = hashlib.sha256(repr((self.plant, sorted(self.controllers.items()))).encode())
@@ -277,12 +278,17 @@ def run_in_process(case: Case, design: dict | None = None, trajectory: bool = Fa
 def run_with(config: WorkerConfig, case: Case, design: dict | None = None, trajectory: bool = False) -> dict:
     """Run ``case`` on this process's worker for ``config``, made (and the FMUs loaded) the first
     time the process sees this config: a Dask worker's task."""
+    return _worker_for(config).run(case, design, trajectory)
+
+
+def _worker_for(config: WorkerConfig) -> Worker:
+    """This process's worker, made anew when it is not one of ``config``."""
     global _WORKER
     if _WORKER is None or _WORKER.config.key != config.key:
         if _WORKER is not None:
             _WORKER.close()
         _WORKER = Worker(config)
-    return _WORKER.run(case, design, trajectory)
+    return _WORKER
 
 
 def run_chunk(config: WorkerConfig, cases: list[Case], design: dict | None = None,
@@ -299,9 +305,5 @@ def current_worker() -> Worker:
 
 def call_with(config: WorkerConfig, fn, item):
     """``fn(item)`` in this process with its worker for ``config`` made first (a Dask task of a map)."""
-    global _WORKER
-    if _WORKER is None or _WORKER.config.key != config.key:
-        if _WORKER is not None:
-            _WORKER.close()
-        _WORKER = Worker(config)
+    _worker_for(config)
     return fn(item)
