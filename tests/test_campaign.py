@@ -330,3 +330,17 @@ def test_optimize_writes_a_verified_best_design_and_the_held_out_comparison(tmp_
     finally:
         worker.close()
     assert default == pytest.approx(summary["held_out"]["default_cost_s"], abs=1e-12)
+
+
+def test_optimize_decodes_bounds_structures_and_choices(tmp_path, design_file):
+    from cosim.campaign.optimize import Objective, read_settings
+
+    spec = _spec(tmp_path, design_file, '[optimize]\nbounds = { alpha = [1.0, 4.0] }\nstructures = ["paper16", '
+                 '"reduced4"]\nchoices = { relaxed = [false, true] }\n')
+    s = read_settings(spec)
+    objective = Objective({"mu": 10.0}, tuple(s["bounds"]), s["structures"], {}, (), 1.0, 10.0, s["choices"])
+    assert objective.options([2.5, 1.7, 0.2]) == {"mu": 10.0, "alpha": 2.5, "structure": "reduced4", "relaxed": False}
+    assert objective.options([2.5, 0.3, 2.0])["relaxed"] is True  # the upper bound itself: the last value
+    bad = _spec(tmp_path, design_file, "[optimize]\nchoices = { alpha = [1, 2] }\nbounds = { alpha = [1.0, 2.0] }\n")
+    with pytest.raises(CampaignError, match=r"line 10: optimize\.choices\.alpha: searched already"):
+        read_settings(bad)

@@ -5,7 +5,8 @@ The spec's cases are split (seeded) into tuning cases and held-out ones ([optimi
 candidate is design options: the spec's [controller.design] with the searched ones replaced
 ([optimize] bounds: ``delta_max``, ``omega_max`` and any numeric DesignOptions field such as
 ``alpha``, ``mu`` or, once they exist, objective weights; [optimize] structures adds the T–S
-structure as an integer variable). Its cost, computed in a worker (the design is solved there and
+structure, and [optimize] choices any other design option with a list of values, such as an
+``objective``, each as an integer variable). Its cost, computed in a worker (the design is solved there and
 the tuning cases run on the worker's FMUs): the worst settling time over the tuning cases (a case
 that fails or does not settle counts 2·t_end), plus :data:`PEAK_PENALTY` when a peak |τ_in|
 exceeds the limit; a design that cannot be made or verified costs :data:`DESIGN_PENALTY`.
@@ -28,7 +29,7 @@ from cosim.campaign.worker import current_worker, make_design
 PEAK_PENALTY = 10.0
 #: The cost of a candidate whose design cannot be made or is not verified (s).
 DESIGN_PENALTY = 100.0
-OPTIMIZE_KEYS = {"bounds", "structures", "holdout", "popsize", "maxiter", "seed", "peak_limit_Nm", "tol"}
+OPTIMIZE_KEYS = {"bounds", "structures", "choices", "holdout", "popsize", "maxiter", "seed", "peak_limit_Nm", "tol"}
 
 
 def cost(rows: list[dict], t_end: float, peak_limit: float) -> float:
@@ -53,15 +54,22 @@ class Objective:
     cases: tuple[Case, ...]
     t_end: float
     peak_limit: float
+    #: other design options with a list of values each (an integer variable each, after the structure's)
+    choices: tuple[tuple[str, tuple], ...] = ()
 
     def options(self, x) -> dict:
-        """The design options of ``x`` (the searched values in ``names`` order, then the structure index)."""
+        """The design options of ``x``: the searched values in ``names`` order, then the structure
+        index (when there are several), then one index per choice."""
         opts = dict(self.base)
         opts.update({n: float(v) for n, v in zip(self.names, x)})
-        if len(self.structures) > 1:
-            opts["structure"] = self.structures[min(int(x[len(self.names)]), len(self.structures) - 1)]
-        elif self.structures:
-            opts["structure"] = self.structures[0]
+        k = len(self.names)
+        categorical = ((("structure", self.structures),) if self.structures else ()) + self.choices
+        for name, values in categorical:
+            if len(values) > 1:
+                opts[name] = values[min(int(x[k]), len(values) - 1)]
+                k += 1
+            else:
+                opts[name] = values[0]
         return opts
 
     def __call__(self, x) -> float:
@@ -107,7 +115,16 @@ def read_settings(spec: Spec) -> dict:
     structures = table.get("structures", [spec.design.get("structure", "paper16")])
     if not isinstance(structures, list) or not structures or any(s not in STRUCTURES for s in structures):
         raise spec.error(("optimize", "structures"), f"need a list of {', '.join(STRUCTURES)}")
-    out = {"bounds": checked, "structures": tuple(structures)}
+    choices = table.get("choices", {})
+    if not isinstance(choices, dict) or any(not isinstance(v, list) or not v for v in choices.values()):
+        raise spec.error(("optimize", "choices"), "need a table of option = [value, ...] (at least one value)")
+    for name in choices:
+        if name in checked or name in ("structure", "delta_max", "omega_max"):
+            raise spec.error(("optimize", "choices", name), "searched already (bounds or structures)")
+        if name not in numeric:
+            raise spec.error(("optimize", "choices", name), f"unknown design option; use {', '.join(sorted(numeric))}")
+    out = {"bounds": checked, "structures": tuple(structures),
+           "choices": tuple((n, tuple(v)) for n, v in choices.items())}
     for key, default, lo, hi in (("holdout", 0.5, 0.01, 0.99), ("popsize", 5, 1, 1000), ("maxiter", 10, 0, 10**5),
                                  ("seed", spec.seed, 0, 2**32 - 1), ("tol", 0.01, 0.0, 1.0),
                                  ("peak_limit_Nm", spec.peak_torque_max_Nm, 0.0, math.inf)):
@@ -136,11 +153,12 @@ def optimize(spec: Spec, out: Path, *, workers: int | None = None, scheduler: st
     executor = executor_for(config, spec, workers, scheduler, insecure, designs=True)
     names = tuple(settings["bounds"])
     bounds = [settings["bounds"][n] for n in names]
-    if len(settings["structures"]) > 1:
-        bounds.append((0.0, float(len(settings["structures"]))))
+    for _, values in (("structure", settings["structures"]), *settings["choices"]):
+        if len(values) > 1:
+            bounds.append((0.0, float(len(values))))
     nominal = config.design["params"]
     objective = Objective(dict(spec.design), names, settings["structures"], nominal, tuple(tuning), spec.t_end,
-                          settings["peak_limit_Nm"])
+                          settings["peak_limit_Nm"], settings["choices"])
     history: list[float] = []
     say(f"optimizing {', '.join(names)}" + (f", structure in {list(settings['structures'])}"
                                             if len(settings["structures"]) > 1 else "")
