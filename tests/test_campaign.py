@@ -196,12 +196,13 @@ def test_resume_after_sigkill_of_a_worker_and_ctrl_c(tmp_path, fmus, design_file
     proc = subprocess.Popen(args, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         wait_for(4, proc)
-        running = {}
-        for pid, what, cid in lines():
-            running[pid] = cid if what == "start" else None
-        victim = next(pid for pid, cid in running.items() if cid is not None)
+        victim = None
+        while victim is None:  # a worker in the middle of a case (not between two)
+            running = {}
+            for pid, what, cid in lines():
+                running[pid] = cid if what == "start" else None
+            victim = next((pid for pid, cid in running.items() if cid is not None), None)
         os.kill(int(victim), signal.SIGKILL)
-        killed_case = running[victim]
         wait_for(16, proc)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
@@ -212,9 +213,12 @@ def test_resume_after_sigkill_of_a_worker_and_ctrl_c(tmp_path, fmus, design_file
     before = lines()
     kept = {r["id"] for r in read_rows(out)}
     assert 10 <= len(kept) < 40
-    done = [cid for _, what, cid in before if what == "done"]
-    assert len(done) == len(set(done)), "a case finished twice in one sweep"
-    assert killed_case in done, "the killed worker's case was not run again"
+    # only the killed worker's last case may have finished twice (its result may have died with it)
+    by_survivors = [cid for pid, what, cid in before if what == "done" and pid != victim]
+    assert len(by_survivors) == len(set(by_survivors)), "a case finished twice in one sweep"
+    last_what, killed_case = [(what, cid) for pid, what, cid in before if pid == victim][-1]
+    if last_what == "start":  # killed in the middle of that case: it was run again
+        assert killed_case in by_survivors, "the killed worker's case was not run again"
 
     r = subprocess.run(args, env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
