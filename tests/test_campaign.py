@@ -202,6 +202,7 @@ def test_resume_after_sigkill_of_a_worker_and_ctrl_c(tmp_path, fmus, design_file
             for pid, what, cid in lines():
                 running[pid] = cid if what == "start" else None
             victim = next((pid for pid, cid in running.items() if cid is not None), None)
+        first_pool = {pid for pid, _, _ in lines()}
         os.kill(int(victim), signal.SIGKILL)
         wait_for(16, proc)
         proc.send_signal(signal.SIGINT)
@@ -213,9 +214,16 @@ def test_resume_after_sigkill_of_a_worker_and_ctrl_c(tmp_path, fmus, design_file
     before = lines()
     kept = {r["id"] for r in read_rows(out)}
     assert 10 <= len(kept) < 40
-    # only the killed worker's last case may have finished twice (its result may have died with it)
+    # A case may finish twice only when the first time was in the pool the kill broke (its result
+    # died with that pool: the cases in flight, at most 2 workers x 4, are run again)
+    finishes: dict[str, list[str]] = {}
+    for pid, what, cid in before:
+        if what == "done":
+            finishes.setdefault(cid, []).append(pid)
+    twice = {cid: pids for cid, pids in finishes.items() if len(pids) > 1}
+    assert all(len(pids) == 2 and pids[0] in first_pool for pids in twice.values()), twice
+    assert len(twice) <= 8
     by_survivors = [cid for pid, what, cid in before if what == "done" and pid != victim]
-    assert len(by_survivors) == len(set(by_survivors)), "a case finished twice in one sweep"
     last_what, killed_case = [(what, cid) for pid, what, cid in before if pid == victim][-1]
     if last_what == "start":  # killed in the middle of that case: it was run again
         assert killed_case in by_survivors, "the killed worker's case was not run again"
