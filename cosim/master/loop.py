@@ -219,8 +219,8 @@ def run(system: System, t_end: float, step: float, ordering: str = "gauss-seidel
                 yield (row,)
 
         try:
-            for rows in fast.blocks(n_steps, arrays=True) if fast is not None and blocks is not None \
-                    else fast.blocks(n_steps) if fast is not None else python_blocks():
+            source = fast.blocks(n_steps, arrays=blocks is not None) if fast is not None else python_blocks()
+            for rows in source:
                 if blocks is not None:  # arrays for the caller: no per-row work
                     if len(rows):
                         rows = rows if isinstance(rows, np.ndarray) else np.array(rows, dtype=float)
