@@ -215,14 +215,14 @@ def test_resume_after_sigkill_of_a_worker_and_ctrl_c(tmp_path, fmus, design_file
     kept = {r["id"] for r in read_rows(out)}
     assert 10 <= len(kept) < 40
     # A case may finish twice only when the first time was in the pool the kill broke (its result
-    # died with that pool: the cases in flight, at most 2 workers x 4, are run again)
+    # died with that pool: the cases in flight, at most 2 workers x 2 tasks x 4 cases, are run again)
     finishes: dict[str, list[str]] = {}
     for pid, what, cid in before:
         if what == "done":
             finishes.setdefault(cid, []).append(pid)
     twice = {cid: pids for cid, pids in finishes.items() if len(pids) > 1}
     assert all(len(pids) == 2 and pids[0] in first_pool for pids in twice.values()), twice
-    assert len(twice) <= 8
+    assert len(twice) <= 16
     by_survivors = [cid for pid, what, cid in before if what == "done" and pid != victim]
     last_what, killed_case = [(what, cid) for pid, what, cid in before if pid == victim][-1]
     if last_what == "start":  # killed in the middle of that case: it was run again

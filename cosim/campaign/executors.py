@@ -29,10 +29,12 @@ from urllib.parse import urlsplit
 
 from cosim.campaign import store as store_mod
 from cosim.campaign.spec import CampaignError, Case, Spec, make_cases
-from cosim.campaign.worker import WorkerConfig, call_with, init_process, run_chunk, run_in_process
+from cosim.campaign.worker import WorkerConfig, call_with, init_process, run_chunk, run_chunk_in_process
 
-#: Cases in flight per worker (enough to keep each busy while its results travel back).
-IN_FLIGHT_PER_WORKER = 4
+#: Tasks in flight per worker (enough to keep each busy while its results travel back).
+IN_FLIGHT_PER_WORKER = 2
+#: The most cases in one local task: a killed worker loses at most the results of its chunks in flight.
+LOCAL_CHUNK = 4
 #: The most cases in one Dask task.
 MAX_CHUNK = 16
 
@@ -60,8 +62,12 @@ class LocalExecutor:
         return self._pool
 
     def run(self, cases: list[Case], design: dict | None = None, trajectory: bool = False):
-        """Yield the row of each case as it finishes (any order)."""
-        queue, suspects = deque(cases), deque()
+        """Yield the row of each case as it finishes (any order). A task is a chunk of up to
+        :data:`LOCAL_CHUNK` cases (a task costs the pool ~1 ms of pickling and wake-ups: a chunk
+        spreads it), fewer when there are few cases per worker."""
+        size = max(1, min(LOCAL_CHUNK, len(cases) // (self.workers * 8)))
+        queue = deque(tuple(cases[k:k + size]) for k in range(0, len(cases), size))
+        suspects: deque = deque()
         pool = self._pool or self._new_pool()
         while queue or suspects:
             alone = bool(suspects)  # after a broken pool: its cases one at a time
@@ -71,27 +77,27 @@ class LocalExecutor:
             broken = False
             while (source or futures) and not broken:
                 while source and len(futures) < limit:
-                    case = source.popleft()
-                    futures[pool.submit(run_in_process, case, design, trajectory)] = case
+                    chunk = source.popleft()
+                    futures[pool.submit(run_chunk_in_process, chunk, design, trajectory)] = chunk
                 done, _ = wait(futures, return_when=FIRST_COMPLETED)
                 for f in done:
-                    case = futures.pop(f)
+                    chunk = futures.pop(f)
                     try:
-                        yield f.result()
+                        yield from f.result()
                     except BrokenProcessPool:
                         broken = True
                         if alone:
-                            yield _died(case)
+                            yield _died(chunk[0])
                         else:
-                            suspects.append(case)
+                            suspects.extend((c,) for c in chunk)
                 if broken:
-                    for f, case in futures.items():
+                    for f, chunk in futures.items():
                         if f.done() and f.exception() is None:
-                            yield f.result()
+                            yield from f.result()
                         elif alone:
-                            source.appendleft(case)
+                            source.appendleft(chunk)
                         else:
-                            suspects.append(case)
+                            suspects.extend((c,) for c in chunk)
                     pool = self._new_pool()
                 if alone and not broken:
                     break  # one suspect done: back to the queue's pace if it has no more

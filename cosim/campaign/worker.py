@@ -275,6 +275,11 @@ def run_in_process(case: Case, design: dict | None = None, trajectory: bool = Fa
     return _WORKER.run(case, design, trajectory)
 
 
+def run_chunk_in_process(cases, design: dict | None = None, trajectory: bool = False) -> list[dict]:
+    """:func:`run_in_process` for each of ``cases``, in order: a local task of several cases."""
+    return [run_in_process(case, design, trajectory) for case in cases]
+
+
 def run_with(config: WorkerConfig, case: Case, design: dict | None = None, trajectory: bool = False) -> dict:
     """Run ``case`` on this process's worker for ``config``, made (and the FMUs loaded) the first
     time the process sees this config: a Dask worker's task."""
