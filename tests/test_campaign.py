@@ -356,3 +356,39 @@ def test_optimize_decodes_bounds_structures_and_choices(tmp_path, design_file):
     bad = _spec(tmp_path, design_file, "[optimize]\nchoices = { alpha = [1, 2] }\nbounds = { alpha = [1.0, 2.0] }\n")
     with pytest.raises(CampaignError, match=r"line 10: optimize\.choices\.alpha: searched already"):
         read_settings(bad)
+
+
+def test_certified_covers_the_design_plant_or_its_parameter_box(default_design):
+    """The certified column: the nominal design covers only its own plant; a box design every
+    plant of its box (ArmParams inside the box, checked independently here) and none outside."""
+    from dataclasses import replace
+
+    from control_design.conditions import DesignOptions
+    from control_design.scenario import PAPER_X0
+    from control_design.synthesis import synthesize
+    from control_design.tsmodel import Region
+    from control_design.uncertain import build_uncertain_model, parse_uncertain
+    from cosim.campaign.spec import Case
+    from cosim.campaign.worker import certified
+
+    names = ("theta_motor", "theta_gear", "theta_arm", "omega_motor", "omega_gear", "omega_arm")
+    initial = {f"{n}_0": v for n, v in zip(names, PAPER_X0)}
+
+    def case(design, **scale):
+        params = {k: v * scale.get(k, 1.0) for k, v in design["params"].items()}
+        return Case("x", 0, params, initial, ((0.0, 0.0),), 1e-3, "gauss-seidel", 3.0)
+
+    nominal = design_to_dict(default_design)
+    assert certified(nominal, case(nominal)) is True
+    assert certified(nominal, case(nominal, d_arm=1.1)) is None
+    far = Case("x", 0, nominal["params"], {**initial, "theta_arm_0": 3.0}, ((0.0, 0.0),), 1e-3, "gauss-seidel", 3.0)
+    assert certified(nominal, far) is False  # outside the ellipsoid
+
+    params = default_design.ts.params
+    box = parse_uncertain("d_arm=20%", params)
+    ts = build_uncertain_model(params, "reduced4", Region(0.5, 2.0), box)
+    robust = design_to_dict(synthesize(ts, DesignOptions(alpha=1.0, mu=10.0)))
+    for s, inside in ((1.15, True), (0.85, True), (1.25, False)):
+        assert box.contains(replace(params, d_arm=params.d_arm * s)) is inside
+        assert certified(robust, case(robust, d_arm=s)) is (True if inside else None)
+    assert certified(robust, case(robust, J_arm=1.05)) is None  # J_arm is not in the box

@@ -108,20 +108,34 @@ def case_metrics(case: Case, columns: list[str], rows) -> dict:
 
 
 def certified(design: dict, case: Case) -> bool | None:
-    """Whether the design's certificate covers the case: its plant is the design's and its initial
-    error is in the design's ellipsoid (:func:`cosim.analysis.certificate.guarantee`); None when the
-    design proves nothing for it (another plant, a schedule of several set-points, no ellipsoid)."""
+    """Whether the design's certificate covers the case; None when it proves nothing for it.
+
+    The plant must be the design's, or inside the parameter box it certifies (``uncertain``); the
+    case one set-point; its initial error in the design's ellipsoid
+    (:func:`cosim.analysis.certificate.guarantee`) and, when the design also certifies a sampled
+    loop, the case's step and ordering that loop's with the error in its set
+    (:func:`cosim.analysis.certificate.sampled_guarantee`).
+    """
     import numpy as np
 
-    from cosim.analysis.certificate import guarantee
+    from control_design.uncertain import box_of
+    from cosim.analysis.certificate import guarantee, sampled_guarantee, setpoint_errors
+    from plant_fmu.model import ArmParams
 
-    same_plant = all(math.isclose(design["params"][k], v, rel_tol=1e-12) for k, v in case.params.items())
-    if not same_plant or len(case.setpoints) > 1:
+    if "uncertain" in design:
+        plant = ArmParams.from_dict({**design["params"], **case.params})
+        covered = box_of(design["params"], design["uncertain"]).contains(plant)
+    else:
+        covered = all(math.isclose(design["params"][k], v, rel_tol=1e-12) for k, v in case.params.items())
+    if not covered or len(case.setpoints) > 1:
         return None
     x0 = np.array([case.initial.get(f"{s}_0", 0.0) for s in
                    ("theta_motor", "theta_gear", "theta_arm", "omega_motor", "omega_gear", "omega_arm")])
     r = case.theta_ref
-    return guarantee(design, SimpleNamespace(e0=x0 - np.array([r, r, r, 0.0, 0.0, 0.0])))["certified"]
+    ok = guarantee(design, SimpleNamespace(e0=x0 - np.array([r, r, r, 0.0, 0.0, 0.0])))["certified"]
+    if ok and "sampled" in design:
+        ok = sampled_guarantee(design, case.step, case.ordering, setpoint_errors(x0, [r]))["certified"]
+    return ok
 
 
 class Worker:
