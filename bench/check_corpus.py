@@ -213,11 +213,15 @@ def state_child(fmu: str) -> None:
     Written apart from the ``state`` row of ``cosim check`` (its own step count and step size: the
     DefaultExperiment's stepSize, else a 500th of its stop time as the MA checker does, else 1 ms).
     """
-    import numpy as np
     from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
     from fmpy.fmi2 import FMU2Slave
 
-    md = read_model_description(fmu, validate=False)
+    try:
+        md = read_model_description(fmu, validate=False)
+    except Exception:  # noqa: BLE001 - no replay on an unreadable modelDescription: the validation says why
+        _emit("state", None)
+        return
     cs = md.coSimulation
     if cs is None or not cs.canGetAndSetFMUstate:
         _emit("state", None)
@@ -236,47 +240,66 @@ def state_child(fmu: str) -> None:
         _emit("state", None)
         return
     unzipped = extract(fmu)
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=cs.modelIdentifier,
-                      instanceName="replay")
     try:
-        slave.instantiate()
-        slave.setupExperiment(startTime=start)
-        slave.enterInitializationMode()
-        slave.exitInitializationMode()
-        t = start
-        for _ in range(STATE_LEAD_STEPS):
-            slave.doStep(t, h)
-            t += h
-        saved_at, state = t, slave.getFMUstate()
-
-        def run_from(t0: float) -> np.ndarray:
-            for k in range(STATE_REPLAY_STEPS):
-                slave.doStep(t0 + k * h, h)
-            return np.array(slave.getReal(refs))
-
-        reference = run_from(saved_at)
-        slave.setFMUstate(state)
-        replays = {"fmi2SetFMUstate": run_from(saved_at)}
-        if cs.canSerializeFMUstate:
-            copy = slave.deSerializeFMUstate(slave.serializeFMUstate(state))
-            slave.setFMUstate(copy)
-            replays["serialized state"] = run_from(saved_at)
-            slave.freeFMUstate(copy)
-        slave.freeFMUstate(state)
-        mismatch = ""
-        for how, again in replays.items():
-            diff = np.abs(again - reference)
-            if np.any(diff > 0) or np.any(np.isnan(again) != np.isnan(reference)):
-                i = int(np.nanargmax(diff))
-                mismatch = (f"after {how}, {names[i]} = {again[i]:.17g}, continuing run {reference[i]:.17g} "
-                            f"(max |diff| {np.nanmax(diff):.3g})")
-                break
-        _emit("state", mismatch)
-        slave.terminate()
+        slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=cs.modelIdentifier,
+                          instanceName="replay")
+    except Exception as e:  # noqa: BLE001 - not loadable by fmpy: no replay (other columns say why)
+        _emit("state_skipped", f"{type(e).__name__}: {_first_line(str(e))}")
+        _emit("state", None)
+        shutil.rmtree(unzipped, ignore_errors=True)
+        return
+    try:
+        _replay(slave, cs.canSerializeFMUstate, start, h, refs, names)
+    except FMICallException as e:  # an FMI call of the replay returned fmi2Error or worse
+        _emit("state", f"{e}")
     finally:
         slave.freeInstance()
         shutil.rmtree(unzipped, ignore_errors=True)
 
+
+def _replay(slave, serialize: bool, start: float, h: float, refs: list[int], names: list[str]) -> None:
+    """The round trips of ``state_child`` on a loaded slave; emits the first mismatch ("" for none)."""
+    import numpy as np
+
+    slave.instantiate()
+    slave.setupExperiment(startTime=start)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    t = start
+    for _ in range(STATE_LEAD_STEPS):
+        slave.doStep(t, h)
+        t += h
+    saved_at, state = t, slave.getFMUstate()
+
+    def run_from(t0: float) -> np.ndarray:
+        for k in range(STATE_REPLAY_STEPS):
+            slave.doStep(t0 + k * h, h)
+        return np.array(slave.getReal(refs))
+
+    reference = run_from(saved_at)
+    slave.setFMUstate(state)
+    mismatch = _difference("fmi2SetFMUstate", run_from(saved_at), reference, names)
+    if not mismatch and serialize:
+        _emit("stage", "the serialization round trip")  # a crash from here on is said to be there
+        copy = slave.deSerializeFMUstate(slave.serializeFMUstate(state))
+        slave.setFMUstate(copy)
+        mismatch = _difference("the serialized state", run_from(saved_at), reference, names)
+        slave.freeFMUstate(copy)
+    slave.freeFMUstate(state)
+    _emit("state", mismatch)
+    slave.terminate()
+
+
+def _difference(how: str, again, reference, names: list[str]) -> str:
+    """The first Real output of ``again`` (after ``how``) that is not the continuing run's, or ""."""
+    import numpy as np
+
+    diff = np.abs(again - reference)
+    if not (np.any(diff > 0) or np.any(np.isnan(again) != np.isnan(reference))):
+        return ""
+    i = int(np.nanargmax(diff)) if not np.all(np.isnan(diff)) else 0
+    return (f"after {how}, {names[i]} = {again[i]:.17g}, continuing run {reference[i]:.17g} "
+            f"(max |diff| {np.nanmax(diff):.3g})")
 
 def _child(kind: str, fmu: Path, timeout: float) -> tuple[dict, str | None]:
     """Run ``sim_child``/``state_child`` on ``fmu``: what it reported, and why it stopped early (or None)."""
@@ -319,8 +342,8 @@ def run_fmpy(result: Result, sim_timeout: float, state_timeout: float) -> None:
     report, stopped = _child("state_child", result.fmu, state_timeout)
     if "state" in report:
         result.state = report["state"]
-    elif stopped:
-        result.state = f"replay {stopped}"
+    elif stopped:  # a crash or a hang
+        result.state = f"replay {stopped}" + (f" in {report['stage']}" if "stage" in report else "")
 
 
 # ------------------------------------------------------------------------------------- MA checker
