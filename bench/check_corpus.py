@@ -80,7 +80,8 @@ class Result:
     simulation: str | None = None  # None: OK, else the error text
     sim_detail: str = ""
     undefined: list[str] = field(default_factory=list)  # unresolved symbols of the binary (ldd -r)
-    state: str | None = None  # None: not applicable / not run; "" : replay equal; text: the mismatch
+    reset: str | None = None  # fmpy replays. None: not applicable / not run; "": equal; text: the difference
+    state: str | None = None
     ma: str = "not run"  # OK / FAIL / cannot load / not run
     ma_errors: int | None = None
     ma_warnings: int | None = None
@@ -102,6 +103,8 @@ class Result:
         if self.undefined:
             found.append("undefined symbol: " + ", ".join(self.undefined[:4])
                          + (f" and {len(self.undefined) - 4} more" if len(self.undefined) > 4 else ""))
+        if self.reset:
+            found.append(f"fmpy reset replay: {self.reset}")
         if self.state:
             found.append(f"fmpy state replay: {self.state}")
         return found
@@ -109,9 +112,11 @@ class Result:
     @property
     def klass(self) -> str:
         if self.ours == "FAIL":
-            if self.ma_failed or self.fmpy_failed:
+            if self.ma_failed or self.simulation is not None:
                 return "agree"
-            return "ours only, confirmed" if self.evidence else "false alarm"
+            if self.evidence:  # before fmpy's validation: its problems may be other than ours
+                return "ours only, confirmed"
+            return "agree" if self.validation else "false alarm"
         if self.ours == "PASS":
             if self.ma_failed:
                 return "miss"
@@ -208,10 +213,13 @@ def sim_child(fmu: str) -> None:
 
 
 def state_child(fmu: str) -> None:
-    """Child process: save the state, run on, restore it, run again: the Real outputs must repeat.
+    """Child process: reset and state replays, each on its own instance; the Real outputs must repeat.
 
-    Written apart from the ``state`` row of ``cosim check`` (its own step count and step size: the
-    DefaultExperiment's stepSize, else a 500th of its stop time as the MA checker does, else 1 ms).
+    reset: run, fmi2Reset, re-initialize, run again: the same outputs as the first (fresh) run.
+    state: save the state, run on, restore it, run again (and through serialization where declared).
+    Written apart from the ``reset`` and ``state`` rows of ``cosim check`` (its own step counts and
+    step size: the DefaultExperiment's stepSize, else a 500th of its stop time as the MA checker
+    does, else 1 ms).
     """
     from fmpy import extract, read_model_description
     from fmpy.fmi1 import FMICallException
@@ -220,11 +228,11 @@ def state_child(fmu: str) -> None:
     try:
         md = read_model_description(fmu, validate=False)
     except Exception:  # noqa: BLE001 - no replay on an unreadable modelDescription: the validation says why
-        _emit("state", None)
         return
     cs = md.coSimulation
-    if cs is None or not cs.canGetAndSetFMUstate:
-        _emit("state", None)
+    refs = [v.valueReference for v in md.modelVariables if v.type == "Real" and v.causality == "output"]
+    names = [v.name for v in md.modelVariables if v.type == "Real" and v.causality == "output"]
+    if cs is None or not refs:
         return
     exp = md.defaultExperiment
     start = float(exp.startTime) if exp is not None and exp.startTime else 0.0
@@ -234,27 +242,53 @@ def state_child(fmu: str) -> None:
         h = (float(exp.stopTime) - start) / 500
     else:
         h = 1e-3
-    refs = [v.valueReference for v in md.modelVariables if v.type == "Real" and v.causality == "output"]
-    names = [v.name for v in md.modelVariables if v.type == "Real" and v.causality == "output"]
-    if not refs:
-        _emit("state", None)
-        return
     unzipped = extract(fmu)
     try:
-        slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=cs.modelIdentifier,
-                          instanceName="replay")
-    except Exception as e:  # noqa: BLE001 - not loadable by fmpy: no replay (other columns say why)
-        _emit("state_skipped", f"{type(e).__name__}: {_first_line(str(e))}")
-        _emit("state", None)
-        shutil.rmtree(unzipped, ignore_errors=True)
-        return
-    try:
-        _replay(slave, cs.canSerializeFMUstate, start, h, refs, names)
-    except FMICallException as e:  # an FMI call of the replay returned fmi2Error or worse
-        _emit("state", f"{e}")
+        for key, wanted in (("reset", True), ("state", cs.canGetAndSetFMUstate)):
+            if not wanted:
+                continue
+            _emit("stage", key)
+            try:
+                slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=cs.modelIdentifier,
+                                  instanceName=f"{key}-replay")
+            except Exception as e:  # noqa: BLE001 - not loadable by fmpy: no replay (other columns say why)
+                _emit("skipped", f"{type(e).__name__}: {_first_line(str(e))}")
+                return
+            try:
+                if key == "reset":
+                    _reset_replay(slave, start, h, refs, names)
+                else:
+                    _replay(slave, cs.canSerializeFMUstate, start, h, refs, names)
+            except FMICallException as e:  # an FMI call of the replay returned fmi2Error or worse
+                _emit(key, f"{e}")
+            finally:
+                slave.freeInstance()
     finally:
-        slave.freeInstance()
         shutil.rmtree(unzipped, ignore_errors=True)
+
+
+def _initialized(slave, start: float) -> None:
+    slave.setupExperiment(startTime=start)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+
+
+def _reset_replay(slave, start: float, h: float, refs: list[int], names: list[str]) -> None:
+    """Run STATE_REPLAY_STEPS steps, reset, run them again; emits the first difference ("" for none)."""
+    import numpy as np
+
+    def run() -> np.ndarray:
+        for k in range(STATE_REPLAY_STEPS):
+            slave.doStep(start + k * h, h)
+        return np.array(slave.getReal(refs))
+
+    slave.instantiate()
+    _initialized(slave, start)
+    fresh = run()
+    slave.reset()
+    _initialized(slave, start)
+    _emit("reset", _difference("fmi2Reset and re-initialization", run(), fresh, names, "fresh run"))
+    slave.terminate()
 
 
 def _replay(slave, serialize: bool, start: float, h: float, refs: list[int], names: list[str]) -> None:
@@ -262,9 +296,7 @@ def _replay(slave, serialize: bool, start: float, h: float, refs: list[int], nam
     import numpy as np
 
     slave.instantiate()
-    slave.setupExperiment(startTime=start)
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
+    _initialized(slave, start)
     t = start
     for _ in range(STATE_LEAD_STEPS):
         slave.doStep(t, h)
@@ -280,7 +312,7 @@ def _replay(slave, serialize: bool, start: float, h: float, refs: list[int], nam
     slave.setFMUstate(state)
     mismatch = _difference("fmi2SetFMUstate", run_from(saved_at), reference, names)
     if not mismatch and serialize:
-        _emit("stage", "the serialization round trip")  # a crash from here on is said to be there
+        _emit("stage", "state: the serialization round trip")  # a crash from here on is said to be there
         copy = slave.deSerializeFMUstate(slave.serializeFMUstate(state))
         slave.setFMUstate(copy)
         mismatch = _difference("the serialized state", run_from(saved_at), reference, names)
@@ -290,15 +322,15 @@ def _replay(slave, serialize: bool, start: float, h: float, refs: list[int], nam
     slave.terminate()
 
 
-def _difference(how: str, again, reference, names: list[str]) -> str:
-    """The first Real output of ``again`` (after ``how``) that is not the continuing run's, or ""."""
+def _difference(how: str, again, reference, names: list[str], other: str = "continuing run") -> str:
+    """The Real output of ``again`` (after ``how``) farthest from ``reference`` (the ``other`` run's), or ""."""
     import numpy as np
 
     diff = np.abs(again - reference)
     if not (np.any(diff > 0) or np.any(np.isnan(again) != np.isnan(reference))):
         return ""
     i = int(np.nanargmax(diff)) if not np.all(np.isnan(diff)) else 0
-    return (f"after {how}, {names[i]} = {again[i]:.17g}, continuing run {reference[i]:.17g} "
+    return (f"after {how}, {names[i]} = {again[i]:.17g}, {other} {reference[i]:.17g} "
             f"(max |diff| {np.nanmax(diff):.3g})")
 
 def _child(kind: str, fmu: Path, timeout: float) -> tuple[dict, str | None]:
@@ -340,10 +372,15 @@ def run_fmpy(result: Result, sim_timeout: float, state_timeout: float) -> None:
     else:
         result.simulation = stopped or "no result"
     report, stopped = _child("state_child", result.fmu, state_timeout)
-    if "state" in report:
-        result.state = report["state"]
-    elif stopped:  # a crash or a hang
-        result.state = f"replay {stopped}" + (f" in {report['stage']}" if "stage" in report else "")
+    result.reset = report.get("reset")
+    result.state = report.get("state")
+    if stopped and "stage" in report:  # a crash or a hang, in the replay it had reached
+        stage = report["stage"]
+        text = f"replay {stopped} in {stage}"
+        if stage.startswith("reset"):
+            result.reset = text
+        else:
+            result.state = text
 
 
 # ------------------------------------------------------------------------------------- MA checker
@@ -411,14 +448,15 @@ def _ma_cell(r: Result) -> str:
 
 def report(results: list[Result], base: Path, ours_wall: float, ours_error: str, ma_run: bool) -> str:
     """The markdown table, the counts and the medians."""
-    lines = ["| FMU | ours | our failing rows | fmpy validation | fmpy simulate | MA checker | evidence | class |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| FMU | ours | our failing rows | fmpy validation | fmpy simulate | MA checker | evidence | class "
+             "| ours s | MA s |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in results:
         validation = ("not run" if r.validation is None else
                       "OK" if not r.validation else f"{len(r.validation)} problem(s): {r.validation[0]}")
         simulate = f"OK ({r.sim_detail})" if r.simulation is None else r.simulation
         cells = [str(r.fmu.relative_to(base)), r.ours, "; ".join(r.ours_rows) or "-", validation, simulate,
-                 _ma_cell(r), "; ".join(r.evidence) or "-", r.klass]
+                 _ma_cell(r), "; ".join(r.evidence) or "-", r.klass,
+                 *("-" if v is None else f"{v:.3f}" for v in (r.ours_time, r.ma_time))]
         lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     counts = {k: sum(r.klass == k for r in results) for k in CLASSES}
     ours_median = _median([r.ours_time for r in results])

@@ -91,14 +91,18 @@ def test_the_ma_checker_summary_is_parsed():
     assert parse_fmucheck("", -11) == ("FAIL", None, None, "crashed (SIGSEGV)")
 
 
-@pytest.mark.parametrize(("ours", "ma", "validation", "simulation", "state", "expected"), [
-    ("FAIL", "OK", [], None, None, "false alarm"),
-    ("FAIL", "OK", [], None, "after fmi2SetFMUstate, y = 1, continuing run 2", "ours only, confirmed"),
-    ("FAIL", "cannot load", [], None, None, "agree"),
-    ("PASS", "FAIL", [], None, None, "miss"),
-    ("PASS", "not run", [], "FMICallException: fmi2DoStep failed", None, "fmpy only"),
-    ("PASS", "OK", [], None, "", "agree"),
+@pytest.mark.parametrize(("ours", "ma", "validation", "simulation", "replays", "expected"), [
+    ("FAIL", "OK", [], None, {}, "false alarm"),
+    ("FAIL", "OK", [], None, {"state": "after fmi2SetFMUstate, y = 1, continuing run 2"}, "ours only, confirmed"),
+    ("FAIL", "OK", ["InitialUnknowns incomplete"], None, {"reset": "after fmi2Reset, y = 1, fresh run 2"},
+     "ours only, confirmed"),
+    ("FAIL", "OK", [], None, {"undefined": ["acos"]}, "ours only, confirmed"),
+    ("FAIL", "OK", ["InitialUnknowns incomplete"], None, {}, "agree"),
+    ("FAIL", "cannot load", [], None, {}, "agree"),
+    ("PASS", "FAIL", [], None, {}, "miss"),
+    ("PASS", "not run", [], "FMICallException: fmi2DoStep failed", {}, "fmpy only"),
+    ("PASS", "OK", [], None, {"state": "", "reset": ""}, "agree"),
 ])
-def test_disagreements_are_classed(ours, ma, validation, simulation, state, expected):
-    r = Result(Path("m.fmu"), ours=ours, ma=ma, validation=validation, simulation=simulation, state=state)
+def test_disagreements_are_classed(ours, ma, validation, simulation, replays, expected):
+    r = Result(Path("m.fmu"), ours=ours, ma=ma, validation=validation, simulation=simulation, **replays)
     assert r.klass == expected
