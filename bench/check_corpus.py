@@ -19,7 +19,8 @@ For every ``.fmu`` under DIR (searched recursively) the table gives
 
 Each FMU is then classed: *agree* (we FAIL and another tool finds a defect, or we PASS and none does),
 *false alarm* (we FAIL, the MA checker and fmpy find nothing and there is no independent evidence),
-*miss* (the MA checker reports an error and we PASS), *ours only, confirmed* (we FAIL, the other tools
+*miss* (the MA checker reports an error and we PASS), *miss, by evidence* (we PASS, the MA checker does
+not fail it, but the evidence above shows a defect), *ours only, confirmed* (we FAIL, the other tools
 pass it, but the evidence above confirms a real defect) and *fmpy only* (we PASS, the MA checker passes
 or did not run, fmpy's validation or simulation fails). The counts and the median time per FMU (ours and
 the MA checker's) follow the table; ``--out FILE.md`` also writes them as markdown (atomically).
@@ -65,7 +66,7 @@ STATE_LEAD_STEPS = 3
 STATE_REPLAY_STEPS = 5
 CELL = 110  # characters of a table cell before it is cut
 
-CLASSES = ("agree", "false alarm", "miss", "ours only, confirmed", "fmpy only", "no verdict")
+CLASSES = ("agree", "false alarm", "miss", "miss, by evidence", "ours only, confirmed", "fmpy only", "no verdict")
 
 
 @dataclass
@@ -120,6 +121,8 @@ class Result:
         if self.ours == "PASS":
             if self.ma_failed:
                 return "miss"
+            if self.evidence:  # no other tool fails it, but the loader or a replay shows a defect
+                return "miss, by evidence"
             return "fmpy only" if self.fmpy_failed else "agree"
         return "no verdict"
 

@@ -102,6 +102,8 @@ def test_the_ma_checker_summary_is_parsed():
     ("PASS", "FAIL", [], None, {}, "miss"),
     ("PASS", "not run", [], "FMICallException: fmi2DoStep failed", {}, "fmpy only"),
     ("PASS", "OK", [], None, {"state": "", "reset": ""}, "agree"),
+    ("PASS", "OK", ["InitialUnknowns incomplete"], None, {"reset": "after fmi2Reset, y = 1, fresh run 2"},
+     "miss, by evidence"),
 ])
 def test_disagreements_are_classed(ours, ma, validation, simulation, replays, expected):
     r = Result(Path("m.fmu"), ours=ours, ma=ma, validation=validation, simulation=simulation, **replays)
