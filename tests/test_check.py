@@ -304,7 +304,7 @@ def test_cmd_check_returns_0_and_prints_table(built, capsys):
     for name in CHECK_NAMES:
         assert f"{name} " in out
     assert "FAIL" not in out
-    assert "OK: 11 passed, 2 info, 1 warning, 0 failed, 0 skipped" in out
+    assert "OK: 12 passed, 2 info, 1 warning, 0 failed, 0 skipped" in out
 
 
 # --------------------------------------------------------------------------- FMUs that fail a check
@@ -554,7 +554,7 @@ def test_cmd_check_mixed_fmus_returns_1(built, tmp_path, capsys):
     assert cmd_check(Namespace(fmus=[str(built["good"]), str(bad)], quiet=False)) == 1
     out = capsys.readouterr().out
     assert out.count("== ") == 2
-    assert "OK: 11 passed, 2 info" in out and "FAIL: 0 passed, 0 info, 0 warnings, 1 failed, 13 skipped" in out
+    assert "OK: 12 passed, 2 info" in out and "FAIL: 0 passed, 0 info, 0 warnings, 1 failed, 14 skipped" in out
 
 
 def _cosim(*args: str) -> subprocess.CompletedProcess:
@@ -586,8 +586,6 @@ def test_cli_without_fmu_is_a_usage_error():
     assert "Traceback" not in proc.stderr
 
 
-
-
 def test_an_fmu_that_crashes_the_process_is_a_fail_row(built):
     results = run_checks(built["segfault"])
     assert [r.name for r in results] == CHECK_NAMES
@@ -597,7 +595,10 @@ def test_an_fmu_that_crashes_the_process_is_a_fail_row(built):
     assert lifecycle.detail == ("crashed in fmi2DoStep(currentCommunicationPoint=0.0, communicationStepSize=0.1) "
                                 "with SIGSEGV: expected it to return a status")
     assert lifecycle.rule.startswith("FMI 2.0 §2.1.3")
-    assert all(r.status == SKIP for r in results[CHECK_NAMES.index("lifecycle") + 1:-1])
+    # Every row after it that needs an instance is skipped; logger and memory report the tallies so far.
+    after = results[CHECK_NAMES.index("lifecycle") + 1:]
+    assert all(r.status == SKIP for r in after if r.name not in ("logger", "memory"))
+    assert all(r.status == PASS for r in after if r.name in ("logger", "memory"))
 
 
 # --------------------------------------------------------------------------- output for machines, --jobs

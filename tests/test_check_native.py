@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import time
 import zipfile
 from argparse import Namespace
 from pathlib import Path
@@ -56,6 +57,8 @@ BINARIES = {
     "tiny_hangreset": (("HANG_IN_RESET",), False),
     "tiny_badstate": (("BROKEN_SET_STATE",), False),
     "tiny_norefuse": (("NO_REFUSE",), False),
+    "tiny_hangwrong": (("HANG_WRONG_STATE",), False),
+    "tiny_leak": (("LEAK_IN_FREE",), False),
 }
 
 
@@ -132,7 +135,7 @@ def test_tiny_fmu_passes_every_row_in_one_probe(tiny, capsys):
     assert "both refused with fmi2Error" in row(results, "wrong state").detail
     assert "each with the componentEnvironment" in row(results, "logger").detail
     assert cmd_check(Namespace(fmus=[str(tiny["tiny"])], strict=True)) == 0
-    assert "OK: 14 passed" in capsys.readouterr().out
+    assert "OK: 15 passed" in capsys.readouterr().out
 
 
 def test_probe_short_run_equals_fmpy_simulation(tiny, tmp_path):
@@ -212,6 +215,32 @@ def test_a_hang_is_a_fail_naming_the_call(tiny):
     results = run_checks(tiny["tiny_hangreset"], timeout_s=1.0)
     assert statuses(results) == all_pass(reset=FAIL)
     assert row(results, "reset").detail == "hung in fmi2Reset(): no answer within 1 s: expected it to return a status"
+
+
+def test_a_hang_in_a_wrong_state_call_costs_at_most_the_rows_limit(tiny):
+    t0 = time.perf_counter()
+    results = run_checks(tiny["tiny_hangwrong"])  # the default limit of a row: 60 s, 5 s for this one
+    took = time.perf_counter() - t0
+    assert statuses(results) == all_pass(**{"wrong state": WARN})
+    assert row(results, "wrong state").detail.startswith(
+        "hung in fmi2DoStep(currentCommunicationPoint=0.0, communicationStepSize=0.01): no answer within 5 s")
+    assert 5.0 <= took < 30.0
+
+
+def test_a_block_not_given_back_by_free_instance_is_a_memory_fail(tiny):
+    sound, leaky = run_checks(tiny["tiny"]), run_checks(tiny["tiny_leak"])
+    # Each instance takes one block from allocateMemory: the sound FMU gives every one back, the
+    # leaky one none, so the leaked count is the number of instances the probe made (≥ 4: the
+    # instantiate row alone makes four).
+    detail = row(sound, "memory").detail
+    assert detail.endswith(" blocks from allocateMemory, all freed by fmi2FreeInstance")
+    n = int(detail.split()[0])
+    assert n >= 4
+    assert statuses(leaky) == all_pass(memory=FAIL)
+    assert row(leaky, "memory").detail.startswith(
+        f"{n} blocks from allocateMemory not given back to freeMemory (first: 1 after fmi2FreeInstance of the "
+        "instantiate row's instance)")
+    assert "fmi2FreeInstance" in row(leaky, "memory").rule
 
 
 def test_without_a_c_compiler_the_binary_rows_say_why(tiny, monkeypatch):

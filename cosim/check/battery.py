@@ -65,6 +65,8 @@ RULE_LOAD = ("FMI 2.0 §2.1, §2.3 (a binary loads in any C host: every library 
 RULE_FUNCTIONS = ('FMI 2.0 §2.1 (the binary exports every fmi2 function of co-simulation; fmi2GetVersion "2.0", '
                   'fmi2GetTypesPlatform "default")')
 RULE_INSTANTIATE = "FMI 2.0 §2.1.5 fmi2Instantiate (an instance for any visible and loggingOn; NULL only on failure)"
+RULE_MEMORY = ("FMI 2.0 §2.1.5 fmi2FreeInstance (frees all the memory allocated by the functions of the FMU "
+               "interface: every allocateMemory block back to freeMemory)")
 RULE_LOGGER = "FMI 2.0 §2.1.5 fmi2CallbackFunctions (the logger gets the componentEnvironment given to fmi2Instantiate)"
 RULE_CALLS = "FMI 2.0 §2.1.3, §4.2.4 (a valid calling sequence: every call returns fmi2OK or fmi2Warning)"
 RULE_RESET = "FMI 2.0 §2.1.6 fmi2Reset (the instance as after fmi2Instantiate: a rerun equals a fresh instance's)"
@@ -87,6 +89,9 @@ MAX_SHORT_RUN_STEPS = 1000
 REFERENCE_OUTLIERS = 0.1
 #: Names listed in one detail line before "and N more".
 MAX_LISTED = 5
+#: Time allowed to each binary row (s) before it counts as hung: the MA FMU Compliance Checker's
+#: limit for a whole FMU, so an FMU that it runs in time runs here in time too.
+DEFAULT_ROW_TIMEOUT = 60.0
 
 @dataclass(frozen=True)
 class CheckResult:
@@ -123,7 +128,7 @@ class _Context:
     md: ModelDescription | None = None
     inspection: archive.Inspection | None = None
     names: list[str] = field(default_factory=list)
-    timeout_s: float = 300.0
+    timeout_s: float = DEFAULT_ROW_TIMEOUT
     #: The probe's plan and what it said (set at the first binary row).
     plan: probe.Plan | None = None
     probed: probe.ProbeRun | None = None
@@ -470,6 +475,17 @@ def _probe_row(name: str) -> Callable[[_Context], Outcome]:
     return check
 
 
+def _check_memory(ctx: _Context) -> Outcome:
+    """Every block the FMU got from allocateMemory was given back by fmi2FreeInstance (over every instance)."""
+    run = _probe(ctx)
+    if run.leaked:
+        return FAIL, (f"{_plural(run.leaked, 'block')} from allocateMemory not given back to freeMemory "
+                      f"(first: {run.first_leak}): expected fmi2FreeInstance to free all of them"), RULE_MEMORY
+    if not run.allocs:
+        return PASS, "allocateMemory not used"
+    return PASS, f"{_plural(run.allocs, 'block')} from allocateMemory, all freed by fmi2FreeInstance"
+
+
 def _check_logger(ctx: _Context) -> Outcome:
     """Every logger call, over every instance the probe made, passed back the componentEnvironment."""
     run = _probe(ctx)
@@ -553,6 +569,7 @@ CHECKS: tuple[tuple[str, Callable[[_Context], Outcome], tuple[str, ...]], ...] =
     # Last of the probe's rows: an FMU that does not refuse these calls may crash on them.
     ("wrong state", _probe_row("wrong state"), ("lifecycle",)),
     ("logger", _check_logger, ("load",)),
+    ("memory", _check_memory, ("load",)),
 )
 
 
@@ -560,7 +577,7 @@ CHECKS: tuple[tuple[str, Callable[[_Context], Outcome], tuple[str, ...]], ...] =
 _RULES = {"zip": RULE_ZIP, "modelDescription": RULE_MD, "schema": RULE_SCHEMA, "units": RULE_UNIT_DEFINED,
           "metadata": RULE_DESCRIPTION, "binary": RULE_BINARY, "load": RULE_LOAD, "instantiate": RULE_INSTANTIATE,
           "lifecycle": RULE_CALLS, "reset": RULE_RESET, "state": RULE_STATE, "short run": RULE_RUN,
-          "wrong state": RULE_WRONG_STATE, "logger": RULE_LOGGER}
+          "wrong state": RULE_WRONG_STATE, "logger": RULE_LOGGER, "memory": RULE_MEMORY}
 
 # --------------------------------------------------------------------------- public API
 
@@ -583,7 +600,7 @@ def _run_one(name: str, check: Callable[[_Context], Outcome], ctx: _Context) -> 
     return CheckResult(name, status, detail, rule[0] if rule else "", round(elapsed, 6))
 
 
-def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0,
+def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = DEFAULT_ROW_TIMEOUT,
                strict: bool = False) -> list[CheckResult]:
     """Run the whole battery on one FMU.
 
@@ -597,7 +614,8 @@ def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0,
         in this one), so a crash or a hang is a FAIL row naming the FMI call; the XML rows, which
         load no binary, run here.
     timeout_s : float, optional
-        Time allowed to one probe process (s).
+        Time allowed to each binary row (s; whole seconds, at least 1): a row that takes longer is
+        a FAIL naming the call it hung in. The wrong-state row gets at most 5 s.
     strict : bool, optional
         The project's policies (units, complete InitialUnknowns, descriptions) are FAILs, not WARNs.
 
@@ -613,7 +631,7 @@ def run_checks(path: str | Path, isolate: bool = True, timeout_s: float = 300.0,
 
 def run_battery(path: Path, report: Callable[[CheckResult], None] | None = None,
                 workdir: str | Path | None = None, strict: bool = False,
-                timeout_s: float = 300.0) -> list[CheckResult]:
+                timeout_s: float = DEFAULT_ROW_TIMEOUT) -> list[CheckResult]:
     """The battery: the XML rows in this process, the binary rows in the native probe; ``report`` is
     called with each result as it is known.
 
@@ -743,20 +761,25 @@ def junit_xml(checked: Sequence[tuple[str | Path, Sequence[CheckResult]]]) -> by
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
 
-def check_many(paths: Sequence[str | Path], jobs: int = 1, strict: bool = False):
+def check_many(paths: Sequence[str | Path], jobs: int = 1, strict: bool = False,
+               timeout_s: float = DEFAULT_ROW_TIMEOUT):
     """Check FMUs ``jobs`` at a time; yields ``(path, results)`` in the order given.
 
     Each FMU's binary rows run in its own native probe process (:func:`run_checks`); ``jobs``
     threads make the XML rows (short) and wait on the probes, so N probes run at once.
+    ``timeout_s`` as in :func:`run_checks`.
     """
     from concurrent.futures import ThreadPoolExecutor
 
+    def one(path):
+        return run_checks(path, strict=strict, timeout_s=timeout_s)
+
     if jobs <= 1:
         for path in paths:
-            yield path, run_checks(path, strict=strict)
+            yield path, one(path)
         return
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        yield from zip(paths, pool.map(lambda p: run_checks(p, strict=strict), paths))
+        yield from zip(paths, pool.map(one, paths))
 
 
 def cmd_check(args: Any) -> int:
@@ -780,7 +803,8 @@ def cmd_check(args: Any) -> int:
     junit = getattr(args, "junit", None)
     checked = []
     for i, (path, results) in enumerate(check_many(args.fmus, int(getattr(args, "jobs", 1) or 1),
-                                                   bool(getattr(args, "strict", False)))):
+                                                   bool(getattr(args, "strict", False)),
+                                                   float(getattr(args, "timeout", None) or DEFAULT_ROW_TIMEOUT))):
         checked.append((path, results))
         if not as_json:
             print(("\n" if i else "") + format_table(path, results, failures_only=quiet), flush=True)

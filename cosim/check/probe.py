@@ -13,6 +13,7 @@ fmi2Fatal) and turns its output into :class:`ProbeRun`; :mod:`cosim.check.batter
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -33,6 +34,11 @@ SOURCE = Path(native.__file__).resolve().parent / "check" / "probe.c"
 #: The rows the probe runs, in its order; load, instantiate and lifecycle gate the others.
 ROWS = ("load", "instantiate", "lifecycle", "reset", "state", "short run", "wrong state")
 GATES = ("load", "instantiate", "lifecycle")
+#: The most the wrong-state row may take (s): an FMU refuses such a call at once, or hangs in it
+#: (probe.c's WRONG_STATE_LIMIT).
+WRONG_STATE_LIMIT = 5
+#: The probe's exit status when a row ran out of its time (its own alarm).
+HUNG_EXIT = 124
 
 _EXE: Path | None = None
 
@@ -121,7 +127,8 @@ class ProbeRun:
 
     ``rows``: row name -> the probe's record (status, rule key, detail); ``crashed``: row name ->
     ``(call, how)`` for a row the probe died or hung in; ``log_n``/``bad_env``/``first_bad``: the
-    logger's tally over every run; ``runs``: probe processes started.
+    logger's tally over every run; ``allocs``/``leaked``/``first_leak``: allocateMemory's (blocks
+    still allocated after fmi2FreeInstance); ``runs``: probe processes started.
     """
 
     rows: dict[str, dict] = field(default_factory=dict)
@@ -129,6 +136,9 @@ class ProbeRun:
     log_n: int = 0
     bad_env: int = 0
     first_bad: str = ""
+    allocs: int = 0
+    leaked: int = 0
+    first_leak: str = ""
     runs: int = 0
 
 
@@ -153,7 +163,8 @@ def _how(code: int) -> str:
 def run(plan: Plan, rows: Sequence[str], plan_path: Path, timeout_s: float) -> ProbeRun:
     """Run ``rows`` (names of :data:`ROWS`) on the FMU of ``plan``; one probe process, more after a crash.
 
-    A row the probe dies in (signal, exit) or hangs in (``timeout_s`` for one process) is recorded
+    A row the probe dies in (signal, exit) or hangs in (more than ``timeout_s``, the probe's own
+    alarm; the wrong-state row at most :data:`WRONG_STATE_LIMIT`) is recorded
     in ``crashed`` with the last call announced; the rows after it are run by a new probe, unless it
     was one of :data:`GATES`. After an fmi2Fatal, likewise (that process may make no more calls).
     """
@@ -161,16 +172,19 @@ def run(plan: Plan, rows: Sequence[str], plan_path: Path, timeout_s: float) -> P
     out = ProbeRun()
     pending = list(rows)
     while pending:
-        plan_path.write_text(plan.text(pending))
+        limit = max(1, math.ceil(timeout_s))  # alarm(2) counts whole seconds
+        plan_path.write_text(plan.text(pending) + f"limit\t{limit}\n")
         out.runs += 1
         try:
-            proc = subprocess.run([str(exe), str(plan_path)], capture_output=True, timeout=timeout_s,
-                                  env=_env(plan))
-            text, code, hung = proc.stdout.decode(errors="replace"), proc.returncode, False
+            # The probe times each row itself; this backstop is for a probe whose alarm cannot fire.
+            proc = subprocess.run([str(exe), str(plan_path)], capture_output=True,
+                                  timeout=limit * len(pending) + 30, env=_env(plan))
+            text, code = proc.stdout.decode(errors="replace"), proc.returncode
+            hung = code == HUNG_EXIT and '{"hung"' in text
         except subprocess.TimeoutExpired as e:
             text, code, hung = (e.stdout or b"").decode(errors="replace"), None, True
         done, call, fatal = [], "", False
-        log = (0, 0, "")
+        log, memory = (0, 0, ""), (0, 0, "")
         for line in text.splitlines():
             if line.startswith('{"call"'):
                 call = line  # parsed only if it turns out to be the last
@@ -182,12 +196,17 @@ def run(plan: Plan, rows: Sequence[str], plan_path: Path, timeout_s: float) -> P
             elif line.startswith('{"log"'):
                 rec = json.loads(line)
                 log = (rec["log"], rec["bad_env"], rec["first_bad"])
+                memory = (rec["allocs"], rec["leaked"], rec["first_leak"])
             elif line.startswith('{"fatal"'):
                 fatal = True
         out.log_n += log[0]
         if log[1] and not out.bad_env:
             out.first_bad = log[2]
         out.bad_env += log[1]
+        out.allocs += memory[0]
+        if memory[1] and not out.leaked:
+            out.first_leak = memory[2]
+        out.leaked += memory[1]
         rest = pending[len(done):]
         if not hung and code == 0 and (not fatal or done[-1] in GATES):
             break  # rows left out were stopped by a failed gate: the battery skips them
@@ -195,7 +214,8 @@ def run(plan: Plan, rows: Sequence[str], plan_path: Path, timeout_s: float) -> P
             if not rest:
                 break
             last = json.loads(call)["call"] if call else "loading the binary (no FMI call yet)"
-            how = f"no answer within {timeout_s:g} s" if hung else _how(code)
+            row_limit = min(limit, WRONG_STATE_LIMIT) if rest[0] == "wrong state" else limit
+            how = f"no answer within {row_limit:g} s" if hung else _how(code)
             out.crashed[rest[0]] = (last, how)
             if rest[0] in GATES:
                 break

@@ -260,7 +260,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
 
     p = sub.add_parser("check", help="compliance battery for FMI 2.0 co-simulation FMUs",
                        description="Check each FMU (archive safety, modelDescription, schema, units, metadata, "
-                       "binary, lifecycle, state round trip, short run) and print a table of PASS/INFO/WARN/FAIL/SKIP "
+                       "binary: loaded in a native probe process as a C host does, instantiate variations, "
+                       "lifecycle, reset, state round trip, short run against a shipped reference result, "
+                       "wrong-state calls, logger componentEnvironment, memory given back) and print a table of PASS/INFO/WARN/FAIL/SKIP "
                        "rows: FAIL breaks a rule of the FMI 2.0 standard (named in the row), WARN is legal but weak, "
                        "INFO is a note; exit 1 only if a check failed.")
     p.add_argument("fmus", nargs="+", metavar="FMU", help="FMU files to check")
@@ -274,6 +276,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--junit", metavar="FILE", help="also write the rows as JUnit XML to FILE (one testcase a row)")
     p.add_argument("--jobs", type=_positive_int, default=1, metavar="N",
                    help="check N FMUs at once in parallel worker processes (default 1); output keeps the order given")
+    p.add_argument("--timeout", type=_positive_int, default=60, metavar="S",
+                   help="seconds each binary row may take before it is reported as hung in the FMI call it was "
+                   "making (default 60; the wrong-state row gets at most 5)")
     p.set_defaults(func=cmd_check)
 
     sweep.add_parsers(sub)

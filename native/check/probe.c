@@ -8,23 +8,29 @@
  *   lib PATH | libpython PATH | uri URI | guid GUID | name NAME | start T | step H | nsteps N |
  *   get 0/1 | ser 0/1 | result PATH | out VR NAME | rec VR NAME | inp VR NAME (the inputs, before:) |
  *   intable N PATH (N rows of time and the inputs, float64) |
+ *   limit S (seconds a row may take: the probe ends itself with exit status 124 after it; the wrong-state
+ *   row gets at most WRONG_STATE_LIMIT) |
  *   row NAME (the rows to run, in order: load instantiate lifecycle reset state short-run wrong-state)
  * The output is JSON lines on stdout:
  *   {"call": "fmi2DoStep(t=0, h=0.01)"}     before every FMI call, flushed before the call is made,
  *                                           so a parent whose probe died knows the call it died in;
  *   {"row": NAME, "status": S, "rule": R, "time_s": T, "detail": D}   one per row run (R a key the
  *                                           parent maps, T the row's wall time in s);
- *   {"log": N, "bad_env": K, "first_bad": D}             the logger's tally after every row;
+ *   {"log": N, "bad_env": K, "first_bad": D, "allocs": A, "leaked": L, "first_leak": E}
+ *                                           the logger's and allocateMemory's tally after every row
+ *                                           (L blocks still allocated after fmi2FreeInstance);
  *   {"fatal": CALL}                                      an fmi2Fatal: nothing more is called here.
  * Linked with libc and libdl only (no libm): an FMU that needs libm without declaring it fails to
  * load here as in any C host. Exit status 0, 2 on a bad plan.
  */
 #include <dlfcn.h>
+#include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <unistd.h>
 
 #include "fmi2FunctionTypes.h"
 
@@ -43,6 +49,8 @@ static char *lib_path, *libpython, *uri = "", *guid = "", *inst_name = "cosim_ch
 static double t_start = 0.0, h_step = 1e-3;
 static long n_short = 10;
 static int can_get, can_ser;
+static unsigned row_limit = 300;   /* s a row may take (alarm); 0: no limit */
+enum { WRONG_STATE_LIMIT = 5 };    /* an FMU refuses such a call at once, or hangs in it */
 static VarList outs, recs, inps;
 static size_t n_in_rows;
 static double *in_table; /* n_in_rows x (1 + inps.n) */
@@ -81,6 +89,7 @@ static int read_plan(const char *path)
         else if (!strcmp(key, "get")) can_get = atoi(v);
         else if (!strcmp(key, "ser")) can_ser = atoi(v);
         else if (!strcmp(key, "result")) result_path = strdup(v);
+        else if (!strcmp(key, "limit")) row_limit = (unsigned)strtoul(v, NULL, 10);
         else if (!strcmp(key, "out")) add_var(&outs, v);
         else if (!strcmp(key, "rec")) add_var(&recs, v);
         else if (!strcmp(key, "inp")) add_var(&inps, v);
@@ -223,7 +232,26 @@ static int judge(Row *r, fmi2Status st)
 
 #define CALL(r, expr, ...) (g_last_msg[0] = 0, announce(__VA_ARGS__), judge((r), (expr)))
 
-static fmi2CallbackFunctions g_cb = {logger, calloc, free, NULL, NULL};
+/* allocateMemory/freeMemory, counted: fmi2FreeInstance must free what the instance allocated (§2.1.5). */
+static long g_allocs, g_live, g_leaked;
+static char g_first_leak[512];
+
+static void *counted_calloc(size_t n, size_t size)
+{
+    void *p = calloc(n, size);
+    if (p) g_allocs++, g_live++;
+    return p;
+}
+
+static void counted_free(void *p)
+{
+    if (p) g_live--;
+    free(p);
+}
+
+static fmi2CallbackFunctions g_cb = {logger, counted_calloc, counted_free, NULL, NULL};
+static long g_live_before;          /* blocks alive when the instance alive was made */
+static const char *g_row_name = "";
 static char g_env_tokens[64];
 static int g_env_next;
 
@@ -231,6 +259,7 @@ static fmi2Component instantiate(Row *r, fmi2Boolean visible, fmi2Boolean loggin
 {
     g_env = &g_env_tokens[g_env_next++ % 64]; /* a pointer unique to this instance */
     g_cb.componentEnvironment = g_env;
+    g_live_before = g_live;
     announce("fmi2Instantiate(instanceName=%s, fmuType=fmi2CoSimulation, visible=%s, loggingOn=%s)", inst_name,
              visible ? "fmi2True" : "fmi2False", logging_on ? "fmi2True" : "fmi2False");
     fmi2Component c = Instantiate(inst_name, fmi2CoSimulation, guid, uri, &g_cb, visible, logging_on);
@@ -247,6 +276,13 @@ static void free_instance(fmi2Component c)
     if (!c || g_fatal) return; /* after fmi2Fatal no call is allowed at all */
     announce("fmi2FreeInstance()");
     FreeInstance(c);
+    if (g_live > g_live_before) {
+        if (!g_leaked)
+            snprintf(g_first_leak, sizeof g_first_leak, "%ld after fmi2FreeInstance of the %s row's instance",
+                     g_live - g_live_before, g_row_name);
+        g_leaked += g_live - g_live_before;
+        g_live = g_live_before; /* counted once */
+    }
 }
 
 /* Linear interpolation of the input table at t (held beyond its ends), set with fmi2SetReal. */
@@ -558,6 +594,15 @@ static double now(void)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+/* The row's time is up: say so (write(2) is async-signal-safe, stdio is not) and end the probe. */
+static void on_alarm(int sig)
+{
+    static const char msg[] = "{\"hung\": 1}\n";
+    (void)sig;
+    if (write(STDOUT_FILENO, msg, sizeof msg - 1) < 0) _exit(124);
+    _exit(124);
+}
+
 int main(int argc, char **argv)
 {
     if (argc != 2 || !read_plan(argv[1])) {
@@ -567,6 +612,10 @@ int main(int argc, char **argv)
     for (int i = 0; i < n_rows && !g_fatal; i++) {
         Row r = {rows[i], -1, "", ""};
         double t0 = now();
+        g_row_name = rows[i];
+        signal(SIGALRM, on_alarm);
+        alarm(!strcmp(rows[i], "wrong state") && (!row_limit || row_limit > WRONG_STATE_LIMIT) ? WRONG_STATE_LIMIT
+                                                                                              : row_limit);
         if (!strcmp(rows[i], "load")) {
             row_load(&r);
         } else if (!g_lib) { /* the rows after a crash, in a new probe: loaded again, not reported */
@@ -587,8 +636,11 @@ int main(int argc, char **argv)
         printf(", \"status\": \"%s\", \"rule\": \"%s\", \"time_s\": %.6f, \"detail\": ", STATUS[r.status],
                r.rule, now() - t0);
         json_str(stdout, r.detail);
+        alarm(0);
         printf("}\n{\"log\": %ld, \"bad_env\": %ld, \"first_bad\": ", g_log_n, g_bad_env);
         json_str(stdout, g_first_bad);
+        printf(", \"allocs\": %ld, \"leaked\": %ld, \"first_leak\": ", g_allocs, g_leaked);
+        json_str(stdout, g_first_leak);
         printf("}\n");
         if (g_fatal) {
             printf("{\"fatal\": ");

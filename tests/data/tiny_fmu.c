@@ -10,6 +10,8 @@
  *   HANG_IN_RESET       fmi2Reset never returns
  *   BROKEN_SET_STATE    fmi2SetFMUstate restores x + 1 instead of x
  *   NO_REFUSE           fmi2DoStep outside the stepping state returns fmi2OK instead of fmi2Error
+ *   HANG_WRONG_STATE    fmi2DoStep outside the stepping state never returns
+ *   LEAK_IN_FREE        fmi2FreeInstance does not give its allocateMemory block back to freeMemory
  */
 #include <stdlib.h>
 #include <string.h>
@@ -28,6 +30,7 @@ typedef struct {
     fmi2CallbackFunctions cb;
     fmi2String name;
     fmi2Boolean logging;
+    char *scratch; /* from the host's allocateMemory, to be given back by fmi2FreeInstance */
 } Inst;
 
 static void say(Inst *m, fmi2Status status, const char *text)
@@ -66,11 +69,19 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     m->cb = *cb;
     m->name = name;
     m->logging = logging;
+    m->scratch = cb->allocateMemory(16, 1);
     if (logging) say(m, fmi2OK, "instantiated");
     return m;
 }
 
-void fmi2FreeInstance(fmi2Component c) { free(c); }
+void fmi2FreeInstance(fmi2Component c)
+{
+    Inst *m = c;
+#ifndef LEAK_IN_FREE
+    m->cb.freeMemory(m->scratch);
+#endif
+    free(m);
+}
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[])
 {
@@ -151,6 +162,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
     Inst *m = c;
     (void)t; (void)no_prior;
     if (m->phase != STEPPING) {
+#ifdef HANG_WRONG_STATE
+        for (volatile int forever = 1; forever;) {
+        }
+#endif
 #ifndef NO_REFUSE
         say(m, fmi2Error, "fmi2DoStep: not allowed outside the stepping state");
         return fmi2Error;
