@@ -263,8 +263,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                        "binary: loaded in a native probe process as a C host does, instantiate variations, "
                        "lifecycle, reset, state round trip, short run against a shipped reference result, "
                        "wrong-state calls, logger componentEnvironment, memory given back) and print a table of "
-                       "PASS/INFO/WARN/FAIL/SKIP rows: FAIL breaks a rule of the FMI 2.0 standard (named in the row), WARN is legal but weak, "
-                       "INFO is a note; exit 1 only if a check failed.")
+                       "PASS/INFO/WARN/FAIL/SKIP rows: FAIL breaks a rule of the FMI 2.0 standard (named in the "
+                       "row), WARN is legal but weak, INFO is a note; exit 1 only if a check failed.")
     p.add_argument("fmus", nargs="+", metavar="FMU", help="FMU files to check")
     p.add_argument("--quiet", action="store_true", help="list only the failed checks of each FMU")
     p.add_argument("--strict", action="store_true",
