@@ -26,6 +26,11 @@ inside a step, and Σhᵢe^{Aᵢh} ≠ e^{(ΣhᵢAᵢ)h}. :func:`one_step_deviat
 a-posteriori (solve_ivp of the nonlinear plant over one step from sampled points of the set);
 it is evidence, not a proof, and the certificate says so.
 
+Over a parameter box (:class:`control_design.uncertain.UncertainTSModel`) the maps are built for
+every corner plant c from its vertex set (A_ic, B_c): Φ_ijc = G_ic + H_ic K_j (Jacobi: [[G_ic, H_ic],
+[K_j, 0]]), the conditions are posed and checked on every (i, j, c) with one P, so the check's ρ is
+the max over the corners too; the scope says what that proves (:data:`BOX_SCOPE`).
+
 numpy/scipy only at import (design files are re-checked without cvxpy); :func:`certify_sampled`
 imports cvxpy when it solves.
 """
@@ -51,6 +56,10 @@ SCOPE = ("polytopic ZOH model with weights frozen over each step: x(t_k+h) = sum
          "G_i = exp(A_i h), H_i = int_0^h exp(A_i s) ds B; the exact sampled map of the nonlinear plant "
          "(premises moving inside a step) is not proved, only measured (one_step_deviation)")
 
+#: Added to :data:`SCOPE` for a design over a parameter box (``control_design.uncertain``).
+BOX_SCOPE = ("; parameter box: the ZOH vertex maps of every corner plant c, Phi_ijc = G_ic + H_ic K_j, one P over "
+             "all (an interior plant's ZOH map is not exactly a blend of the corners' maps: measured, not proved)")
+
 #: Relative slack on the bounds (region, input, x0) in the LMIs, so that solver tolerance cannot break them.
 HARD_MARGIN = 1e-6
 #: The margin s (scaled units) the solver must reach for a probe to count as feasible.
@@ -64,24 +73,36 @@ def _check_ordering(ordering: str) -> None:
         raise ValueError(f"unknown ordering {ordering!r}; known: {', '.join(ORDERINGS)}")
 
 
-def vertex_models(ts: TSModel, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """ZOH vertex models (G shape (r, 6, 6), H shape (r, 6, 1)) of the T–S model at step h (s)."""
+def vertex_models(ts: TSModel, h: float, corner: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH vertex models (G shape (r, 6, 6), H shape (r, 6, 1)) of the T–S model at step h (s).
+
+    ``corner``: the vertex set of that parameter corner (``ts.vertex_sets()``; G_ic = e^{A_ic h},
+    H_ic = ∫₀ʰ e^{A_ic s} ds B_c); None: the nominal plant (``ts.A``, ``ts.B``)."""
     if not (math.isfinite(h) and h > 0.0):
         raise ValueError(f"step h must be > 0 s, got {h!r}")
-    pairs = [zoh(A, ts.B, h) for A in ts.A]
+    A_set, B = (ts.A, ts.B) if corner is None else ts.vertex_sets()[corner]
+    pairs = [zoh(A, B, h) for A in A_set]
     return np.array([g for g, _ in pairs]), np.array([g for _, g in pairs])
 
 
-def closed_loop_maps(ts: TSModel, K: np.ndarray, h: float, ordering: str) -> np.ndarray:
-    """Vertex maps Φᵢⱼ of the sampled loop, shape (r, r, n, n), n = 6 (Gauss–Seidel) or 7 (Jacobi)."""
+def closed_loop_maps(ts: TSModel, K: np.ndarray, h: float, ordering: str, corner: int | None = None) -> np.ndarray:
+    """Vertex maps Φᵢⱼ of the sampled loop, shape (r, r, n, n), n = 6 (Gauss–Seidel) or 7 (Jacobi);
+    of the parameter corner ``corner`` (Φ_ijc = G_ic + H_ic K_j, …) or of the nominal plant (None)."""
     _check_ordering(ordering)
-    G, H = vertex_models(ts, h)
+    G, H = vertex_models(ts, h, corner)
     r = ts.n_rules
     K = np.asarray(K, dtype=float).reshape(r, 6)
     if ordering == "gauss-seidel":
         return np.array([[G[i] + H[i] @ K[j : j + 1] for j in range(r)] for i in range(r)])
     return np.array([[np.block([[G[i], H[i]], [K[j : j + 1], np.zeros((1, 1))]]) for j in range(r)]
                      for i in range(r)])
+
+
+def corner_maps(ts: TSModel, K: np.ndarray, h: float, ordering: str) -> list[np.ndarray]:
+    """:func:`closed_loop_maps` of every vertex set the conditions must hold on: the nominal plant
+    alone, or each corner c of a parameter box (``control_design.uncertain``), all with the same
+    nominal-premise gains Kⱼ. One P over all of them (the corners are a polytope, λ_c fixed by p)."""
+    return [closed_loop_maps(ts, K, h, ordering, c) for c in range(len(ts.vertex_sets()))]
 
 
 def combined_maps(Phi: np.ndarray, relaxed: bool) -> list[tuple[int, int, np.ndarray]]:
@@ -141,8 +162,8 @@ def check_sampled(ts: TSModel, K: np.ndarray, P: np.ndarray, h: float, ordering:
     """Check a sampled-loop certificate with numpy: ρ < 1, ξ(0) in {V ≤ level}, that set in the
     region and |u| ≤ μ on it. ``level`` None: the largest the bounds allow (must hold ξ(0))."""
     failures: list[str] = []
-    Phi = closed_loop_maps(ts, K, h, ordering)
-    n = Phi.shape[-1]
+    Phis = corner_maps(ts, K, h, ordering)
+    n = Phis[0].shape[-1]
     P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
     if P.shape != (n, n):
         return SampledCheck(False, math.inf, 0.0, math.inf, math.inf, 0, failures=(f"P must be {n}x{n}",))
@@ -152,12 +173,15 @@ def check_sampled(ts: TSModel, K: np.ndarray, P: np.ndarray, h: float, ordering:
         return SampledCheck(False, math.inf, 0.0, math.inf, math.inf, 0, failures=("P is not positive definite",))
     Li = np.linalg.inv(L)
     X = Li.T @ Li
-    maps = combined_maps(Phi, relaxed)
-    rho = max(float(np.linalg.norm(L.T @ M @ Li.T, 2)) for _, _, M in maps)
-    radius = max(float(np.abs(np.linalg.eigvals(Phi[i, i])).max()) for i in range(Phi.shape[0]))
+    maps = [(c, M) for c, Phi in enumerate(Phis) for _, _, M in combined_maps(Phi, relaxed)]
+    norms = [float(np.linalg.norm(L.T @ M @ Li.T, 2)) for _, M in maps]
+    worst = int(np.argmax(norms))
+    rho = norms[worst]
+    radius = max(float(np.abs(np.linalg.eigvals(Phi[i, i])).max()) for Phi in Phis for i in range(Phi.shape[0]))
     n_lmis = 1 + len(maps)
     if not rho < 1.0:
-        failures.append(f"V does not decrease at every step: rho = {rho:.6g} >= 1")
+        where = f" (parameter corner {maps[worst][0]})" if len(Phis) > 1 else ""
+        failures.append(f"V does not decrease at every step: rho = {rho:.6g} >= 1{where}")
     xi0 = initial_state(ts, K, x0, ordering)
     x0_level = float(xi0 @ P @ xi0)
     region_use = max(math.sqrt(c @ X @ c) / b for c, b in zip(_region_rows(ordering),
@@ -254,8 +278,8 @@ def _scaled_problem(ts: TSModel, K: np.ndarray, h: float, ordering: str, *, x0, 
 
     from control_design.lmi import SMARGIN_CAP, X_CAP
 
-    Phi = closed_loop_maps(ts, K, h, ordering)
-    n = Phi.shape[-1]
+    Phis = corner_maps(ts, K, h, ordering)
+    n = Phis[0].shape[-1]
     Sd = np.diag(list(np.diag(scaling.S)) + ([] if n == 6 else [scaling.u_s]))
     Si = np.linalg.inv(Sd)
     hs = h * scaling.w
@@ -264,7 +288,7 @@ def _scaled_problem(ts: TSModel, K: np.ndarray, h: float, ordering: str, *, x0, 
     c = cp.Parameter(nonneg=True, name="c")
     I = np.eye(n)
     cons = [X >> 1e-6 * I, X << X_CAP * I, s <= SMARGIN_CAP]
-    for _, _, M in combined_maps(Phi, relaxed):
+    for _, _, M in (m for Phi in Phis for m in combined_maps(Phi, relaxed)):  # every corner, one X
         D = Si @ M @ Sd - I
         DX = D @ X
         cons.append(cp.bmat([[(DX + DX.T) / hs + c * X, DX.T / math.sqrt(hs)],
@@ -354,14 +378,16 @@ def certify_sampled(design, h: float, ordering: str = "gauss-seidel", *, decay: 
                 else:
                     best, lo = found, mid
     if best is None:
-        radius = max(float(np.abs(np.linalg.eigvals(M)).max()) for M in np.diagonal(
-            closed_loop_maps(ts, K, h, ordering), axis1=0, axis2=1).transpose(2, 0, 1))
+        radius = max(float(np.abs(np.linalg.eigvals(M)).max()) for Phi in corner_maps(ts, K, h, ordering)
+                     for M in np.diagonal(Phi, axis1=0, axis2=1).transpose(2, 0, 1))
         what = f"at decay {decay:g} 1/s" if decay is not None else "even with rho < 1"
         raise DesignError(f"the sampled loop at h = {h:g} s with {ordering} ordering is not certified {what} "
                           f"(largest vertex spectral radius {radius:.6f}): {probes[-1] if probes else 'no probe'}")
     P, check = best
     notes = (f"probes that failed: {'; '.join(probes)}",) if probes else ()
-    return SampledCertificate(h, ordering, relaxed, P, check, time.perf_counter() - t0, solver, SCOPE, notes)
+    n_sets = len(ts.vertex_sets())
+    scope = SCOPE + (BOX_SCOPE + f" ({n_sets} corners)" if n_sets > 1 else "")
+    return SampledCertificate(h, ordering, relaxed, P, check, time.perf_counter() - t0, solver, scope, notes)
 
 
 def one_step_deviation(design, cert: SampledCertificate, n_samples: int = 200, seed: int = 0,
@@ -428,6 +454,9 @@ def synthesize_sampled(ts: TSModel, options, h: float, ordering: str = "gauss-se
     from control_design.lmi import SMARGIN_CAP, X_CAP, default_scaling
 
     _check_ordering(ordering)
+    if len(ts.vertex_sets()) > 1:
+        raise ValueError("synthesize_sampled designs for the nominal plant only; certify a box design's "
+                         "gains with certify_sampled")
     decay = options.alpha if decay is None else decay
     scaling = default_scaling(ts, options)
     S = scaling.S
