@@ -10,7 +10,12 @@ with its parameters set, the controller fixed (it knows only the nominal paramet
    parameters, each run with the default design and with the robust design (``--uncertain``, ``--mu``,
    ``--alpha``, reduced4, a common P over the rules × the corners of that box): worst settling and peak torque.
 
+   ``--objective cost`` (with ``--Q``, ``--R``; the cost preset's region |Δ| ≤ 0.5, |ωm| ≤ 2 and μ = 5
+   unless given) makes it a robust guaranteed-cost design; ``--certify-step H`` adds the sampled-loop
+   certificate of its h, Gauss–Seidel loop over every corner; ``--design FILE`` takes a design file instead.
+
     python -m bench.robust [--n 200] [--seed 13] [--spread 0.2] [--uncertain d_arm=20%,...] [--mu 10] [--alpha 4.75]
+                           [--objective cost [--Q fast] [--R 1e-3]] [--certify-step 1e-3] [--design FILE]
 
 Prints the tables and writes bench/results/robust.json.
 """
@@ -76,16 +81,35 @@ def random_plants(n: int, spread: float, seed: int, nominal: ArmParams) -> list[
             for _ in range(n)]
 
 
-def robust_design(uncertain: str, mu: float, alpha: float):
-    """The robust reduced4 design for the box ``uncertain``: the largest α at ``mu`` (or ``alpha``)."""
+def robust_design(uncertain: str, mu: float | None, alpha: float, objective: str = "decay",
+                  Q: tuple[float, ...] | None = None, R: float | None = None, certify_step: float | None = None):
+    """The robust reduced4 design for the box ``uncertain``: the largest α at ``mu`` (or ``alpha``).
+
+    ``objective`` "cost": the guaranteed-cost design with weights Q (diagonal), R (None: the preset's),
+    in the cost preset's region, μ = ``mu`` or the preset's 5 N·m. ``certify_step`` h (s): with the
+    sampled-loop certificate of the h, Gauss–Seidel loop over every corner (DesignError if none)."""
+    from dataclasses import replace
+
+    from control_design import scenario
     from control_design.conditions import DesignOptions
+    from control_design.sampled import certify_sampled
     from control_design.synthesis import max_alpha, synthesize
+    from control_design.tsmodel import Region
     from control_design.uncertain import build_uncertain_model, parse_uncertain
 
-    ts = build_uncertain_model(ArmParams(), "reduced4", None, parse_uncertain(uncertain, ArmParams()))
+    cost = objective == "cost"
+    region = Region(scenario.COST_DELTA_MAX, scenario.COST_OMEGA_MAX) if cost else None
+    ts = build_uncertain_model(ArmParams(), "reduced4", region, parse_uncertain(uncertain, ArmParams()))
+    extra = {"objective": "cost", "Q": Q or scenario.DEFAULT_COST_Q,
+             "R": scenario.DEFAULT_COST_R if R is None else R} if cost else {}
+    mu = (scenario.COST_MU if cost else DEFAULT_ROBUST_MU) if mu is None else mu
     if not alpha:
-        return max_alpha(ts, DesignOptions(alpha=1.0, mu=mu))
-    return synthesize(ts, DesignOptions(alpha=alpha, mu=mu))
+        design = max_alpha(ts, DesignOptions(alpha=1.0, mu=mu, **extra))
+    else:
+        design = synthesize(ts, DesignOptions(alpha=alpha, mu=mu, **extra))
+    if certify_step:
+        design = replace(design, sampled=certify_sampled(design, certify_step, "gauss-seidel"))
+    return design
 
 
 def main(argv=None) -> int:
@@ -94,12 +118,22 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--spread", type=float, default=0.2, help="relative half-width of the box (default 0.2)")
     ap.add_argument("--uncertain", default=DEFAULT_UNCERTAIN, help=f"box of the robust design ({DEFAULT_UNCERTAIN})")
-    ap.add_argument("--mu", type=float, default=DEFAULT_ROBUST_MU, help="input bound of the robust design (N.m)")
+    ap.add_argument("--mu", type=float, help=f"input bound of the robust design (N.m; default {DEFAULT_ROBUST_MU:g}, "
+                    "5 with --objective cost)")
     ap.add_argument("--alpha", type=float, default=DEFAULT_ROBUST_ALPHA,
                     help=f"decay rate of the robust design (default {DEFAULT_ROBUST_ALPHA:g}; "
                     "0 = the largest, by bisection)")
+    ap.add_argument("--objective", choices=("decay", "cost"), default="decay", help="of the robust design")
+    ap.add_argument("--Q", help="cost: the 6 diagonal state weights, comma-separated, or a preset (default fast)")
+    ap.add_argument("--R", type=float, help="cost: input weight per (N.m)^2 (default 1e-3)")
+    ap.add_argument("--certify-step", type=float, metavar="H",
+                    help="certify the robust design's h = H s Gauss-Seidel loop over every corner")
+    ap.add_argument("--design", help="a design file to use as the robust design (instead of the options above)")
     ap.add_argument("--skip-sensitivity", action="store_true")
     args = ap.parse_args(argv)
+    from control_design import scenario
+
+    Q = scenario.COST_Q_PRESETS.get(args.Q) or (tuple(float(v) for v in args.Q.split(",")) if args.Q else None)
 
     from control_design.conditions import DesignOptions
     from control_design.design import design_to_dict
@@ -109,12 +143,26 @@ def main(argv=None) -> int:
     nominal = ArmParams()
     t = time.perf_counter()
     default = synthesize(build_ts_model(), DesignOptions())
-    robust = robust_design(args.uncertain, args.mu, args.alpha)
+    if args.design:
+        from control_design.design import load_design
+
+        robust = load_design(args.design)
+        box = robust.ts.box if hasattr(robust.ts, "box") else None
+        args.uncertain = ",".join(f"{n}={100 * r:g}%" for n, r in box.spreads) if box else "none (nominal)"
+    else:
+        robust = robust_design(args.uncertain, args.mu, args.alpha, args.objective, Q, args.R, args.certify_step)
+    corners = getattr(robust.ts, "n_corners", 1)
     print(f"default design: {default.ts.structure}, {default.options.describe()}")
-    print(f"robust design: {robust.ts.structure} over {args.uncertain} ({robust.ts.n_corners} corners, "
+    print(f"robust design: {robust.ts.structure} over {args.uncertain} ({corners} corners, "
           f"{robust.verification.n_lmis} LMIs), {robust.options.describe()}, solve {robust.solve_time_s:.2f} s")
+    if robust.sampled is not None:
+        c = robust.sampled
+        print(f"robust design's sampled loop certified at h = {c.h:g} s, {c.ordering}: rho = {c.rho:.6f} per step "
+              f"({c.decay:.3g} 1/s), solve {c.solve_time_s:.1f} s")
     figures: dict = {"n": args.n, "seed": args.seed, "spread": args.spread, "uncertain": args.uncertain,
                      "robust_options": asdict(robust.options), "robust_solve_s": robust.solve_time_s,
+                     "robust_sampled": None if robust.sampled is None else
+                     {"h": robust.sampled.h, "ordering": robust.sampled.ordering, "rho": robust.sampled.rho},
                      "load_average": os.getloadavg()}
     with tempfile.TemporaryDirectory(prefix="bench_robust_") as tmp:
         systems = {"default": build_pair(design_to_dict(default), Path(tmp) / "default"),
