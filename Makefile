@@ -16,8 +16,10 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 install: $(STAMP)
 
+# the winning design (guaranteed cost, docs/design.md), certified for the 1 ms Gauss-Seidel loop it runs;
+# a plain `cosim run` stays the paper-replication design
 demo: $(STAMP)
-	$(BIN)/python -m cosim run
+	$(BIN)/python -m cosim run --objective cost --structure reduced4 --certify-step 1e-3
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

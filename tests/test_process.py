@@ -255,6 +255,9 @@ def test_a_signal_stops_the_child_and_keeps_both_results(case, sig, target, code
     assert p.returncode == code, stderr
     assert "Traceback" not in stderr
     lines = _lines(stderr)
+    # the default design's loop is not certified: one warning line before the run (issue 13)
+    assert lines[0].startswith("warning: the sampled loop is NOT certified"), stderr
+    lines = lines[1:]
     assert len(lines) == 1 and lines[0].startswith(f"interrupted by {sig.name} at t = "), stderr
     assert "failed-run" in lines[0]
     case.assert_previous_kept()
@@ -350,7 +353,9 @@ def test_a_second_run_into_the_same_folder_is_refused(case):
     _child_of(first, case.out)
     second = case.run("--t-end", "0.1")
     assert second.returncode == 2
-    assert _lines(second.stderr) == [f"error: --out {case.out}/ is in use by another process ({case.out}/.lock); "
+    lines = _lines(second.stderr)  # the default design's loop is not certified: a warning first (issue 13)
+    assert lines[0].startswith("warning: the sampled loop is NOT certified"), second.stderr
+    assert lines[1:] == [f"error: --out {case.out}/ is in use by another process ({case.out}/.lock); "
                                      f"wait for it to finish or use another folder"]
     case.assert_previous_kept()  # the second run changed nothing, the first is not done
     _, stderr = first.communicate(timeout=60)

@@ -206,18 +206,36 @@ def test_cli_certify_step_errors(tmp_path, capsys):
 
 def test_run_reference_warns(fmu_dir, tmp_path, capsys):
     """cosim run --reference with a 30 deg step on the default FMUs (no sampled certificate):
-    the summary records that the loop is not certified, stderr warns which condition of the
-    continuous certificate fails."""
+    stderr warns, in one line, that the loop is not certified and which condition of the
+    continuous certificate fails; the summary records both."""
     ref = tmp_path / "ref.csv"
     ref.write_text(f"time,theta_ref\n0,0\n0.005,{math.radians(30.0)}\n")
     out = tmp_path / "out"
     assert main(["run", "--fmus", str(fmu_dir), "--no-build", "--out", str(out), "--t-end", "0.01",
                  "--reference", str(ref), "--quiet"]) == 0
     err = capsys.readouterr().err
-    assert "the sampled loop is" not in err  # no sampled certificate: stated in the summary, not warned
+    not_certified = [line for line in err.splitlines() if "the sampled loop is" in line]
+    assert len(not_certified) == 1 and not_certified[0].startswith("warning: the sampled loop is NOT certified: "
+                                                                   "the design has no sampled-loop certificate")
     assert "does not hold for x(0) to set-point 0.523599 rad (30 deg): the ellipsoid" in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["certificate"]["sampled"]["certified"] is False
     assert summary["certificate"]["continuous_failures"]
     assert "NOT certified" in summary["certificate"]["sampled"]["text"]
     assert any("does not hold" in w for w in summary["warnings"])
+    assert any(w.startswith("the sampled loop is NOT certified") for w in summary["warnings"])
+
+
+def test_run_certify_step_designs_certifies_and_runs_without_the_warning(tmp_path, capsys):
+    """`cosim run --structure reduced4 --certify-step 1e-3`: designed, certified for the run's own
+    step and ordering, built and run in one command; no not-certified warning, the summary says certified."""
+    out = tmp_path / "out"
+    assert main(["run", "--structure", "reduced4", "--certify-step", "1e-3", "--fmus", str(tmp_path / "fmus"),
+                 "--out", str(out), "--t-end", "0.01", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "the sampled loop is" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["certificate"]["sampled"]["certified"] is True
+    assert not any("sampled loop" in w for w in summary["warnings"])
+    assert main(["run", "--certify-step", "-1", "--out", str(out)]) == 2
+    assert "--certify-step must be in" in capsys.readouterr().err

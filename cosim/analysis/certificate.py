@@ -99,7 +99,7 @@ def sampled_guarantee(design: dict | None, h: float, ordering: str, errors) -> d
     cert = design.get("sampled")
     if not cert:
         return {"certified": False, "text": "NOT certified: the design has no sampled-loop certificate (its "
-                "certificate is continuous-time; `cosim design --certify-step H` adds one)"}
+                "certificate is continuous-time; --certify-step H adds one)"}
     scope = cert.get("scope", SCOPE)
     head = f"the design certifies h = {cert['h']:g} s, {cert['ordering']}"
     if not math.isclose(h, float(cert["h"]), rel_tol=1e-9, abs_tol=0.0):

@@ -90,13 +90,33 @@ def design_from_args(args, say=print):
     """The design of ``--design FILE`` (read and re-verified), or one made from the design options."""
     from control_design.design import load_design
 
+    h = getattr(args, "certify_step", None)
+    if h is not None:  # before the design is solved
+        number_in("--certify-step", h, 1e-6, 1.0, "s")
     if getattr(args, "design", None):
-        return load_design(args.design)
-    say(f"designing the controller ({args.structure}) ...")
-    design, wall = make_design(args, progress=say)
-    say(f"designed {design.ts.structure} ({design.options.describe()}): verified, "
-        f"{design.verification.n_lmis} LMIs, solver {design.solver}, {wall:.2f} s")
+        design = load_design(args.design)
+    else:
+        say(f"designing the controller ({args.structure}) ...")
+        design, wall = make_design(args, progress=say)
+        say(f"designed {design.ts.structure} ({design.options.describe()}): verified, "
+            f"{design.verification.n_lmis} LMIs, solver {design.solver}, {wall:.2f} s")
+    if h is not None:
+        design = certify_for(design, h, getattr(args, "ordering", None) or "gauss-seidel", say)
     return design
+
+
+def certify_for(design, h: float, ordering: str, say=print):
+    """``design`` with the certificate of its sampled loop at step ``h`` (s) and ``ordering``
+    (:func:`control_design.sampled.certify_sampled`, over every corner of a box design);
+    DesignError (one line) when it cannot be had."""
+    from dataclasses import replace
+
+    from control_design.sampled import certify_sampled
+
+    cert = certify_sampled(design, h, ordering)
+    say(f"sampled loop certified at h = {h:g} s, {ordering}: rho = {cert.rho:.6g} per step "
+        f"(decay {cert.decay:.4g} 1/s), solve {cert.solve_time_s:.2f} s")
+    return replace(design, sampled=cert)
 
 
 def add_design_arguments(p: argparse.ArgumentParser) -> None:
@@ -133,6 +153,10 @@ def add_design_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--uncertain", metavar="NAME=PCT%,...",
                    help="certify every plant of a parameter box, e.g. J_arm=20%%,K_arm=20%% (+/- percent of the "
                    "nominal value; needs --structure reduced4): one P over the rules x the box corners")
+    g.add_argument("--certify-step", type=float, metavar="H",
+                   help="also certify the sampled loop at communication step H s (ZOH vertex models, the gains "
+                   "fixed; the --ordering of the run, gauss-seidel where there is none) and record it in the "
+                   "design; an error when it cannot be certified (default: off)")
     g.add_argument("--params", help="JSON file of plant parameters (name: value, SI units) overriding defaults")
     g.add_argument("--solver", default=scenario.DEFAULT_SOLVER,
                    help=f"cvxpy SDP solver (default {scenario.DEFAULT_SOLVER}; SCS for comparison)")

@@ -56,11 +56,9 @@ def cmd_design(args) -> int:
 def certify_step(design, h: float, ordering: str):
     """The design with the certificate of its sampled loop at step ``h`` (s) and ``ordering``
     (:func:`control_design.sampled.certify_sampled`); DesignError (one line) when it cannot be had."""
-    from dataclasses import replace
+    from cosim.cli.design_args import certify_for
 
-    from control_design.sampled import certify_sampled
-
-    return replace(design, sampled=certify_sampled(design, h, ordering))
+    return certify_for(design, h, ordering, say=lambda *a: None)  # cmd_design prints its own summary
 
 
 def cmd_simulate(args) -> int:
@@ -214,9 +212,6 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                        "and write design.json.")
     add_design_arguments(p)
     p.add_argument("--out", default="design.json", help="output file (default design.json)")
-    p.add_argument("--certify-step", type=float, metavar="H",
-                   help="also certify the sampled loop at communication step H s (ZOH vertex models, the gains "
-                   "fixed) and record it in the design file; an error when it cannot be certified")
     p.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
                    help="the master's ordering the --certify-step certificate is for (default gauss-seidel; "
                    "jacobi: one step of delay, an augmented state)")

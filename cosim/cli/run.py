@@ -83,7 +83,8 @@ def cmd_run(args) -> int:
             warnings.append(w)
             print(f"warning: {w}", file=sys.stderr)
         certificate, more = certificate_statement(design, args, system, start, schedule)
-        say(f"sampled-loop certificate: {certificate['sampled']['text']}")
+        if certificate["sampled"]["certified"] is not False:  # not certified: a warning below says so
+            say(f"sampled-loop certificate: {certificate['sampled']['text']}")
         for w in more:
             warnings.append(w)
             print(f"warning: {w}", file=sys.stderr)
@@ -100,8 +101,8 @@ def certificate_statement(design: dict, args, system, start: dict, schedule) -> 
     --reference schedule) and each set-point change (:func:`cosim.analysis.certificate.setpoint_errors`).
     The sampled-loop certificate must name this step and ordering and hold every one of them in its
     ellipsoid; the continuous one must hold them in its ellipsoid and region (which condition fails is said).
-    Warnings: a sampled certificate that does not cover the run, and each initial error outside the
-    continuous certificate; a design without a sampled certificate is only stated.
+    Warnings: a loop that is not certified (no sampled certificate, or one that does not cover the
+    run; one line), and each initial error outside the continuous certificate.
     """
     from cosim.analysis.certificate import continuous_conditions, sampled_guarantee, setpoint_errors
     from plant_fmu.model import STATE_NAMES
@@ -116,10 +117,8 @@ def certificate_statement(design: dict, args, system, start: dict, schedule) -> 
         refs += [row[k] for row in schedule.values]
     errors = setpoint_errors(x0, refs)
     sampled = sampled_guarantee(design, args.step, args.ordering, errors)
-    # a design without a sampled certificate (every default one) is stated, not warned about on every
-    # run; a certificate that does not cover this run is a warning
-    warnings = [f"the sampled loop is {sampled['text']}"] if sampled["certified"] is False and \
-        design.get("sampled") else []
+    # issue 13: the run warns when the loop it runs is not certified, with or without a sampled certificate
+    warnings = [f"the sampled loop is {sampled['text']}"] if sampled["certified"] is False else []
     continuous = []
     for label, e in errors:
         failing = continuous_conditions(design, e)
