@@ -134,3 +134,34 @@ def test_design_file_records_and_rechecks_the_box_certificate(robust, cert, tmp_
     path.write_text(json.dumps(data))
     with pytest.raises(DesignError, match="recorded rho"):
         load_design(path)
+
+
+def test_robust_cost_design_certified_for_the_sampled_loop_through_the_cli(tmp_path):
+    """`cosim design --objective cost --uncertain d_arm=20% --certify-step 1e-3`: the file records the box
+    and the sampled certificate over both corners, and the guaranteed-cost bound holds on each corner
+    plant: J(T) + V(x(T)) ≤ V(x0), V = γxᵀPx, along scipy runs of the nonlinear plant (not our master)."""
+    from scipy.integrate import solve_ivp
+
+    from cosim.analysis.reference import pdc_law
+    from cosim.cli.main import main
+    from plant_fmu import model
+
+    path = tmp_path / "robust-cost.json"
+    assert main(["design", "--objective", "cost", "--structure", "reduced4", "--uncertain", "d_arm=20%",
+                 "--certify-step", "1e-3", "--out", str(path)]) == 0
+    d = load_design(path)
+    assert d.ts.n_corners == 2 and d.sampled is not None and d.sampled.rho < 1.0 and d.sampled.h == H
+    assert d.verification.cost_bound is not None
+    u, _ = pdc_law(d)
+    Q, R = np.diag(d.options.Q), d.options.R
+    Pc = d.verification.cost_level * d.P
+    x0 = np.asarray(d.options.x0)
+    for p in d.ts.box.corners():
+        def f(t, y, p=p):
+            tau = u(y[:6])
+            return [*model.derivatives(p, y[:6], tau), y[:6] @ Q @ y[:6] + R * tau * tau]
+
+        sol = solve_ivp(f, (0.0, 0.5), [*x0, 0.0], method="DOP853", rtol=1e-8, atol=1e-11)
+        J, xT = sol.y[6, -1], sol.y[:6, -1]
+        assert sol.success and J + xT @ Pc @ xT <= x0 @ Pc @ x0 * (1 + 1e-7)
+        assert J <= d.verification.cost_bound
