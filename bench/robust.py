@@ -130,6 +130,8 @@ def main(argv=None) -> int:
                     help="certify the robust design's h = H s Gauss-Seidel loop over every corner")
     ap.add_argument("--design", help="a design file to use as the robust design (instead of the options above)")
     ap.add_argument("--skip-sensitivity", action="store_true")
+    ap.add_argument("--skip-default", action="store_true",
+                    help="run the random plants with the robust design only (the default's are the same per seed)")
     args = ap.parse_args(argv)
     from control_design import scenario
 
@@ -189,6 +191,8 @@ def main(argv=None) -> int:
         plants = random_plants(args.n, args.spread, args.seed, nominal)
         rows, mc = [], {}
         for name, system in systems.items():
+            if name == "default" and args.skip_default:
+                continue
             t = time.perf_counter()
             out = [simulate(system, p) for p in plants]
             settle = np.array([o["settling_time_s"] for o in out])
