@@ -1,4 +1,4 @@
-"""The designs table of issue 13: each design certified (or not) for the 1 ms Gauss–Seidel loop, and run there.
+"""The designs table: each design certified (or not) for the 1 ms Gauss–Seidel loop, and run there.
 
 For the default decay-rate design, the guaranteed-cost preset, the robust guaranteed-cost design(s)
 over a parameter box (``--robust BOX``, repeatable) and the LQR drop-in of ``cosim compare``: the

@@ -117,7 +117,7 @@ def certificate_statement(design: dict, args, system, start: dict, schedule) -> 
         refs += [row[k] for row in schedule.values]
     errors = setpoint_errors(x0, refs)
     sampled = sampled_guarantee(design, args.step, args.ordering, errors)
-    # issue 13: the run warns when the loop it runs is not certified, with or without a sampled certificate
+    # the run warns when the loop it runs is not certified, with or without a sampled certificate
     warnings = [f"the sampled loop is {sampled['text']}"] if sampled["certified"] is False else []
     continuous = []
     for label, e in errors:
