@@ -159,17 +159,6 @@ def cmd_check(args) -> int:
     return check(args)
 
 
-def _positive_int(text: str) -> int:
-    """``--jobs``: an integer ≥ 1 (anything else is a usage error)."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"need an integer of at least 1, got {text!r}")
-    return value
-
-
 def invoked_name(argv0: str) -> str:
     """How the user started the command line, for usage and error lines.
 
@@ -269,9 +258,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="table (default) or json: one record per row (fmu, check, status, rule, detail, time_s) "
                    "as a JSON array on stdout")
     p.add_argument("--junit", metavar="FILE", help="also write the rows as JUnit XML to FILE (one testcase a row)")
-    p.add_argument("--jobs", type=_positive_int, default=1, metavar="N",
+    p.add_argument("--jobs", type=validate.positive_int, default=1, metavar="N",
                    help="check N FMUs at once in parallel worker processes (default 1); output keeps the order given")
-    p.add_argument("--timeout", type=_positive_int, default=60, metavar="S",
+    p.add_argument("--timeout", type=validate.positive_int, default=60, metavar="S",
                    help="seconds each binary row may take before it is reported as hung in the FMI call it was "
                    "making (default 60; the wrong-state row gets at most 5)")
     p.set_defaults(func=cmd_check)

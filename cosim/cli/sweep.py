@@ -13,22 +13,11 @@ from cosim.cli import validate
 from cosim.cli.errors import CLIError
 
 
-def _positive(text: str) -> int:
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"need an integer of at least 1, got {text!r}")
-    return value
-
-
 def _common(p) -> None:
     p.add_argument("spec", metavar="SPEC.toml", help="the campaign spec (docs/cosim.md, Campaigns)")
     p.add_argument("--out", required=True, metavar="DIR", help="campaign folder: results store, FMUs, report")
-    p.add_argument("--workers", type=_positive, metavar="N", help="local worker processes (default: one per CPU)")
+    p.add_argument("--workers", type=validate.positive_int, metavar="N",
+                   help="local worker processes (default: one per CPU)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="run the cases on this Dask distributed scheduler instead of local processes")
     p.add_argument("--insecure", action="store_true",

@@ -38,6 +38,19 @@ POLE_RADIUS_MAX = 1e7
 X0_MAX = 1e3
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: an integer ≥ 1 (``--jobs``, ``--workers``; anything else is a usage error)."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"need an integer of at least 1, got {text!r}")
+    return value
+
+
 def load_params(path: str | None):
     """Plant parameters from a JSON file of name: value (SI units) over the defaults."""
     from plant_fmu.model import ArmParams
