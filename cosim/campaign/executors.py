@@ -19,6 +19,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -114,10 +115,15 @@ class LocalExecutor:
 
 
 def _context(designs: bool = False):
-    """forkserver: workers forked from a clean server process (no threads of the parent, e.g. a Dask
-    client's, are inherited) that has imported the worker's modules once, so a pool made again after a
-    worker died starts at once; with ``designs`` the synthesis (cvxpy: seconds to import) too, once for
-    all workers. The preload applies when this process starts its server, at its first pool."""
+    """fork when this process runs one thread only: the workers start at once with the modules it has
+    imported (a fresh interpreter importing them costs ~0.3 s, a third of a 200-case sweep on two
+    workers). Otherwise forkserver: workers forked from a clean server process (no threads of the
+    parent, e.g. a Dask client's, are inherited) that has imported the worker's modules once, so a pool
+    made again after a worker died starts at once; with ``designs`` the synthesis (cvxpy: seconds to
+    import) too, once for all workers. The preload applies when this process starts its server, at its
+    first pool."""
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("fork")
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(["cosim.campaign.worker", "cosim.master.loop", "numpy"]
                                + (["control_design.synthesis"] if designs else []))
