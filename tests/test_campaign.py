@@ -392,3 +392,65 @@ def test_certified_covers_the_design_plant_or_its_parameter_box(default_design):
         assert box.contains(replace(params, d_arm=params.d_arm * s)) is inside
         assert certified(robust, case(robust, d_arm=s)) is (True if inside else None)
     assert certified(robust, case(robust, J_arm=1.05)) is None  # J_arm is not in the box
+
+
+def test_a_setpoint_schedule_equals_the_master_run_with_that_schedule(tmp_path, fmus, design_file):
+    """A case with a set-point schedule: the row equals a separate loop.run with the same schedule
+    (Python loop, fresh FMUs), and the schedule really moved the arm (final error to the last set-point)."""
+    import numpy as np
+
+    from cosim.analysis.metrics import summarize
+    from cosim.campaign.executors import sweep
+    from cosim.campaign.store import read_rows
+    from cosim.master.loop import Schedule, run
+    from cosim.master.system import System, connect_by_name
+
+    spec = _spec(tmp_path, design_file, "[setpoints]\nschedules = [[[0.0, 0.0], [0.2, 0.01]]]\n",
+                 sweep="cases = 1\nt_end = 1.5\nseed = 5")
+    out = tmp_path / "out"
+    assert sweep(spec, out, workers=1, progress=False, say=lambda *a: None, fmus=fmus).ran == 1
+    (row,) = read_rows(out)
+    (case,) = make_cases(spec)
+    assert case.setpoints == ((0.0, 0.0), (0.2, 0.01))
+    comps = {"controller": fmus / "paper16" / "TSPDCControllerC.fmu", "plant": fmus / "ArmPlantC.fmu"}
+    r = run(System(comps, connect_by_name(comps)), case.t_end, case.step, case.ordering, native=False,
+            start_values={"plant": {**case.params, **case.initial}},
+            schedule=Schedule((0.0, 0.2), ("controller.theta_ref",), ((0.0,), (0.01,))))
+    assert r.error is None
+    theta = r.column("plant.theta_arm")
+    s = summarize(r.column("time"), theta, r.column("plant.omega_arm"), r.column("controller.tau_in"), 0.01)
+    assert row["status"] == "ok"
+    assert row["peak_torque_Nm"] == s["peak_torque_Nm"]
+    assert row["final_error_rad"] == s["final_arm_error_rad"]
+    assert abs(theta[-1] - 0.01) < 1e-3 and np.max(np.abs(theta[: int(0.2 / case.step)])) < 0.05
+    assert row["certified"] is None  # a schedule of several set-points: no one ellipsoid covers it
+
+
+def test_a_design_per_case_equals_cosim_run_designing_for_that_plant(tmp_path, fmus):
+    """redesign = true: the case's controller is designed for its own plant. Held to `cosim run` (a
+    separate process: the CLI's design for --params, the pythonfmu pair, the plant set to the same
+    parameters), which must give the same settling time and peak torque."""
+    from cosim.campaign.executors import sweep
+    from cosim.campaign.store import read_rows
+
+    path = _write(tmp_path, "[sweep]\ncases = 1\nt_end = 1.0\nseed = 9\n\n[parameters]\nJ_arm = { percent = 20 }\n"
+                  "K_arm = { percent = 20 }\n\n[controller]\nredesign = true\n[controller.design]\n"
+                  "structure = \"reduced4\"\nalpha = 1.0\nmu = 10.0\n")
+    spec = read_spec(path)
+    out = tmp_path / "out"
+    assert sweep(spec, out, workers=1, progress=False, say=lambda *a: None, fmus=fmus).ran == 1
+    (row,) = read_rows(out)
+    (case,) = make_cases(spec)
+    assert row["status"] == "ok", row["error"]
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps(case.params))
+    sets = [a for k, v in case.params.items() for a in ("--set", f"plant.{k}={v!r}")]
+    proc = subprocess.run([sys.executable, "-m", "cosim", "run", "--params", str(params), *sets,
+                           "--structure", "reduced4", "--alpha", "1", "--mu", "10", "--t-end", "1",
+                           "--fmus", str(tmp_path / "cli_fmus"), "--out", str(tmp_path / "cli_out")],
+                          capture_output=True, text=True, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "cli_out" / "summary.json").read_text())
+    assert row["settling_time_s"] == summary["settling_time_s"]
+    assert row["peak_torque_Nm"] == pytest.approx(summary["peak_torque_Nm"], rel=1e-9)
