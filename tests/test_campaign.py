@@ -159,6 +159,9 @@ def test_changed_spec_is_refused_and_cli_writes_the_report(tmp_path, fmus, desig
     out = tmp_path / "out"
     args = ["sweep", str(tmp_path / "spec.toml"), "--out", str(out), "--fmus", str(fmus), "--quiet", "--workers", "1"]
     assert main(args) == 0
+    # --quiet keeps exactly the summary line
+    (line,) = capsys.readouterr().out.splitlines()
+    assert line.startswith("2 cases: 0 already done, 2 run now (0 failed) in ") and line.endswith(" s")
     assert {"cases.csv", "cases.parquet", "report.md", "histograms.png", "worst_trajectory.png"} <= \
         {p.name for p in out.iterdir()}
     import pyarrow.parquet as pq

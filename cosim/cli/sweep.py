@@ -68,8 +68,9 @@ def cmd_sweep(args) -> int:
             print(f"interrupted: {outcome.skipped + outcome.ran} of {outcome.total} cases are in {args.out}/"
                   f"campaign.sqlite; run the same command to resume", file=sys.stderr)
             return 130
-        say(f"{outcome.total} cases: {outcome.skipped} already done, {outcome.ran} run now "
-            f"({outcome.failed} failed) in {outcome.wall_s:.1f} s")
+        # the summary line is printed with --quiet too (it is what --quiet keeps)
+        print(f"{outcome.total} cases: {outcome.skipped} already done, {outcome.ran} run now "
+              f"({outcome.failed} failed) in {outcome.wall_s:.1f} s")
         names = write_sweep_report(spec, Path(args.out), plots=not args.no_plots, fmus=_fmus(args))
         say(f"wrote {', '.join(f'{args.out}/{n}' for n in names)}")
     except CampaignError as e:
@@ -125,5 +126,5 @@ def cmd_optimize(args) -> int:
                            insecure=args.insecure, say=say, fmus=_fmus(args))
     except CampaignError as e:
         raise CLIError(str(e)) from None
-    say(summary)
+    print(summary)  # the summary, with --quiet too
     return 0
