@@ -59,7 +59,9 @@ def test_our_verdict_is_the_exit_status_of_cosim_check(bench_run, corpus):
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode in (0, 1), run.stderr
     verdicts = {_row(text, n)[1] for n in names}
-    assert verdicts == {"PASS"} if run.returncode == 0 else "FAIL" in verdicts
+    # On a mismatch, say which rows each run failed (the bench's row, the direct run's table).
+    why = f"bench rows: {[_row(text, n)[:3] for n in names]}\ndirect run (exit {run.returncode}):\n{run.stdout}"
+    assert (verdicts == {"PASS"}) if run.returncode == 0 else ("FAIL" in verdicts), why
 
 
 def test_fmpy_columns_match_fmpy_and_the_ma_checker_says_not_run(bench_run, corpus):
