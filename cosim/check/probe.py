@@ -69,13 +69,22 @@ def executable() -> Path:
     return _EXE
 
 
-def libpython() -> str | None:
-    """The host's shared libpython (sysconfig LIBDIR + INSTSONAME), for needsExecutionTool FMUs; None if static."""
+def _find_libpython() -> str | None:
     libdir, name = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
     if not libdir or not name or not sysconfig.get_config_var("Py_ENABLE_SHARED"):
         return None
     path = Path(libdir) / name
     return str(path) if path.is_file() else None
+
+
+# Looked up once, at import: sysconfig fills its variables lazily and not thread-safely (Python 3.11),
+# so `--jobs` threads asking at once could see LIBDIR as None and leave libpython out of a plan.
+_LIBPYTHON = _find_libpython()
+
+
+def libpython() -> str | None:
+    """The host's shared libpython (sysconfig LIBDIR + INSTSONAME), for needsExecutionTool FMUs; None if static."""
+    return _LIBPYTHON
 
 
 @dataclass
