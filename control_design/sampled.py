@@ -305,6 +305,20 @@ def _scaled_problem(ts: TSModel, K: np.ndarray, h: float, ordering: str, *, x0, 
     return cp.Problem(cp.Maximize(s), cons), X, s, c, Sd
 
 
+def _solve_quietly(problem, solver: str) -> str:
+    """Solve ``problem`` (a cvxpy Problem) without its warnings; its status, or ``solver error (…)``
+    when the solver raised (cvxpy.error.SolverError and friends): the callers judge the status."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            problem.solve(solver=solver)
+        return problem.status
+    except Exception as e:  # noqa: BLE001 - an unanswered solve is a status, never a traceback
+        return f"solver error ({type(e).__name__})"
+
+
 def certify_sampled(design, h: float, ordering: str = "gauss-seidel", *, decay: float | None = None,
                     solver: str = "CLARABEL", rel_tol: float = 0.01, relaxed: bool | None = None,
                     decay_cap: float = 1e3) -> SampledCertificate:
@@ -316,8 +330,6 @@ def certify_sampled(design, h: float, ordering: str = "gauss-seidel", *, decay: 
     ``relaxed`` says). Returns the numpy-checked certificate with the best ρ found; raises
     ``DesignError`` (one line) when no P proves even ρ < 1 with the containment.
     """
-    import warnings
-
     from control_design.lmi import default_scaling
 
     _check_ordering(ordering)
@@ -336,13 +348,7 @@ def certify_sampled(design, h: float, ordering: str = "gauss-seidel", *, decay: 
         rho = math.exp(-rate * h)
         c.value = (1.0 - rho * rho) / h / scaling.w  # 1/s in scaled time τ = w·t
         t = time.perf_counter()
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                problem.solve(solver=solver)
-            status = problem.status
-        except Exception as e:  # noqa: BLE001 - cvxpy.error.SolverError and friends: an unanswered probe
-            status = f"solver error ({type(e).__name__})"
+        status = _solve_quietly(problem, solver)
         solve_total += time.perf_counter() - t
         margin = s.value
         if status not in ("optimal", "optimal_inaccurate") or margin is None or not margin > MIN_MARGIN:
@@ -447,8 +453,6 @@ def synthesize_sampled(ts: TSModel, options, h: float, ordering: str = "gauss-se
     when the LMIs are infeasible or the answer fails the check. The continuous-time certificate
     of these gains is not implied (check it with ``control_design.verify.verify_design``).
     """
-    import warnings
-
     import cvxpy as cp
 
     from control_design.lmi import SMARGIN_CAP, X_CAP, default_scaling
@@ -504,13 +508,7 @@ def synthesize_sampled(ts: TSModel, options, h: float, ordering: str = "gauss-se
             cons.append(xu <= mu2)
     problem = cp.Problem(cp.Maximize(s), cons)
     t0 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            problem.solve(solver=solver)
-        status = problem.status
-    except Exception as e:  # noqa: BLE001 - a solver failure is a one-line DesignError below
-        status = f"solver error ({type(e).__name__})"
+    status = _solve_quietly(problem, solver)
     solve = time.perf_counter() - t0
     what = f"at h = {h:g} s, {ordering}, decay {decay:g} 1/s ({options.describe()})"
     if status not in ("optimal", "optimal_inaccurate") or s.value is None or not s.value > MIN_MARGIN:
